@@ -1,0 +1,130 @@
+"""The spec's per pixel-face formulas (steps 2-8) as broadcastable torch expressions.
+
+Everything here is elementwise over matching leading dimensions ``(...)``: the pair-list
+backend calls it with (P,) pairs, the dense baseline with (B, H*W, F). It is the readable
+statement of the function every backend computes; kernels in other backends follow it term by
+term:
+
+- ``area = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)``: twice the signed area; front-facing iff > 0.
+  For the barycentrics it is clamped to |area| >= 1e-10 with its sign kept (0 counts as +).
+- ``w0 = cross(v1-p, v2-p)/area``, ``w1 = cross(v2-p, v0-p)/area``, ``w2 = cross(v0-p, v1-p)/area``.
+- d2: min over edges (v0v1, v1v2, v2v0) of the squared distance to the segment,
+  ``t = clamp(dot(p-a, b-a)/|b-a|^2, 0, 1)`` (t = 0 for a zero-length edge).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from ...settings import RasterSettings
+
+AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2)
+WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5)
+
+
+@dataclass
+class PairTerms:
+    """Per pixel-face quantities, each of shape (...)."""
+
+    a: torch.Tensor  # sigmoid argument of the coverage (only meaningful where keep)
+    keep: torch.Tensor  # bool: not skipped (steps 1 and 3)
+    inside01: torch.Tensor  # bool: all w in [0, 1] (hard coverage, hard RGB)
+    zp: torch.Tensor  # interpolated depth (step 5)
+    wn: torch.Tensor  # (..., 3) clipped, normalized barycentrics w'
+    rgb_ok: torch.Tensor  # bool: keep, near <= zp <= far and facing passed (reaches RGB)
+
+
+def _cross(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+def _segment_d2(ax, ay, bx, by, px, py):
+    ex, ey = bx - ax, by - ay
+    l2 = ex * ex + ey * ey
+    nonzero = l2 > 0
+    t = ((px - ax) * ex + (py - ay) * ey) / torch.where(nonzero, l2, torch.ones_like(l2))
+    t = torch.where(nonzero, t, torch.zeros_like(t)).clamp(0.0, 1.0)
+    dx, dy = px - (ax + t * ex), py - (ay + t * ey)
+    return dx * dx + dy * dy
+
+
+def pair_terms(v: torch.Tensor, px: torch.Tensor, py: torch.Tensor, settings: RasterSettings) -> PairTerms:
+    """v (..., 3, 3) face corners (x, y, z); px, py (...) pixel centres -> :class:`PairTerms`.
+
+    The grown-box test of step 1 is not applied here (the caller culls by it).
+    """
+    x0, y0, z0 = v[..., 0, 0], v[..., 0, 1], v[..., 0, 2]
+    x1, y1, z1 = v[..., 1, 0], v[..., 1, 1], v[..., 1, 2]
+    x2, y2, z2 = v[..., 2, 0], v[..., 2, 1], v[..., 2, 2]
+    area = _cross(x1 - x0, y1 - y0, x2 - x0, y2 - y0)
+    area_c = torch.where(area >= 0, area.clamp(min=AREA_EPS), area.clamp(max=-AREA_EPS))
+    w0 = _cross(x1 - px, y1 - py, x2 - px, y2 - py) / area_c
+    w1 = _cross(x2 - px, y2 - py, x0 - px, y0 - py) / area_c
+    w2 = _cross(x0 - px, y0 - py, x1 - px, y1 - py) / area_c
+    w = torch.stack((w0, w1, w2), dim=-1)
+    inside01 = ((w >= 0) & (w <= 1)).all(dim=-1)
+    thr = settings.threshold
+    if settings.dist_mode == "euclidean":
+        d2 = torch.minimum(
+            torch.minimum(_segment_d2(x0, y0, x1, y1, px, py), _segment_d2(x1, y1, x2, y2, px, py)),
+            _segment_d2(x2, y2, x0, y0, px, py),
+        )
+        inside = (w > 0).all(dim=-1)
+        keep = inside | (d2 < thr)
+        a = torch.where(inside, d2, -d2) / settings.sigma
+    elif settings.dist_mode == "barycentric":
+        m = w.amin(dim=-1)
+        d = torch.sign(m) * m * m
+        keep = -d < thr
+        a = d / settings.sigma
+    else:  # hard
+        keep = inside01
+        a = torch.full_like(w0, float("inf"))
+    wc = w.clamp(0.0, 1.0)
+    wn = wc / wc.sum(dim=-1, keepdim=True).clamp(min=WSUM_EPS)
+    z = torch.stack((z0, z1, z2), dim=-1)
+    zp = 1.0 / (wn / z).sum(dim=-1)
+    rgb_ok = keep & (zp >= settings.near) & (zp <= settings.far)
+    if not settings.double_sided:
+        rgb_ok = rgb_ok & (area > 0)
+    return PairTerms(a=a, keep=keep, inside01=inside01, zp=zp, wn=wn, rgb_ok=rgb_ok)
+
+
+def coverage(terms: PairTerms, settings: RasterSettings) -> torch.Tensor:
+    """D = sigmoid(a) (1 for hard coverage), zero where skipped. Shape (...)."""
+    if settings.dist_mode == "hard":
+        return terms.keep.to(terms.zp.dtype)
+    return torch.where(terms.keep, torch.sigmoid(terms.a), torch.zeros_like(terms.a))
+
+
+def neg_log_transmittance(terms: PairTerms) -> torch.Tensor:
+    """softplus(a) where kept, 0 elsewhere: the stable summand of L = log(1 - A) = -sum softplus(a)."""
+    a = torch.where(terms.keep, terms.a, torch.full_like(terms.a, -30.0))
+    return torch.where(terms.keep, F.softplus(a), torch.zeros_like(a))
+
+
+def normalized_depth(terms: PairTerms, settings: RasterSettings) -> torch.Tensor:
+    """z~ = (far - zp) / (far - near), shape (...)."""
+    return (settings.far - terms.zp) / (settings.far - settings.near)
+
+
+def face_colour(terms: PairTerms, tex: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
+    """Colour c_f at p (step 7). tex (..., T, 3) with T = R*R (surface) or 3 (vertex) -> (..., 3)."""
+    wn = terms.wn
+    if settings.texture_type == "vertex":
+        return (wn.unsqueeze(-1) * tex).sum(dim=-2)
+    r = int(round(tex.shape[-2] ** 0.5))
+    return tex.gather(-2, texel_index(wn, r).unsqueeze(-1).unsqueeze(-1).expand(*wn.shape[:-1], 1, 3)).squeeze(-2)
+
+
+def texel_index(wn: torch.Tensor, r: int) -> torch.Tensor:
+    """Surface texel chosen by w' (..., 3) for R = r texels a side (step 7) -> (...) int64 in [0, R*R)."""
+    wd = wn.detach()
+    i = torch.floor(wd[..., 0] * r).clamp(0, r - 1)
+    j = torch.floor(wd[..., 1] * r).clamp(0, r - 1)
+    lower = (r - 1 - i - j) <= wd[..., 2] * r
+    idx = torch.where(lower, j * r + i, (r - 1 - j) * r + (r - 1 - i))
+    return idx.long()
