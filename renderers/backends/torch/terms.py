@@ -111,20 +111,33 @@ def normalized_depth(terms: PairTerms, settings: RasterSettings) -> torch.Tensor
     return (settings.far - terms.zp) / (settings.far - settings.near)
 
 
-def face_colour(terms: PairTerms, tex: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
-    """Colour c_f at p (step 7). tex (..., T, 3) with T = R*R (surface) or 3 (vertex) -> (..., 3)."""
-    wn = terms.wn
-    if settings.texture_type == "vertex":
-        return (wn.unsqueeze(-1) * tex).sum(dim=-2)
-    r = int(round(tex.shape[-2] ** 0.5))
-    return tex.gather(-2, texel_index(wn, r).unsqueeze(-1).unsqueeze(-1).expand(*wn.shape[:-1], 1, 3)).squeeze(-2)
+def vertex_colour(wn: torch.Tensor, corner_colours: torch.Tensor) -> torch.Tensor:
+    """Vertex texture at p (step 7): wn (..., 3), corner_colours (..., 3, 3) [corner, rgb] -> (..., 3)."""
+    return (wn.unsqueeze(-1) * corner_colours).sum(dim=-2)
 
 
 def texel_index(wn: torch.Tensor, r: int) -> torch.Tensor:
-    """Surface texel chosen by w' (..., 3) for R = r texels a side (step 7) -> (...) int64 in [0, R*R)."""
+    """Surface texel chosen by w' (..., 3) for R = r texels a side (step 7) -> (...) int64 in [0, R*R).
+
+    i = floor(w'_0 R), j = floor(w'_1 R), clamped to [0, R-1]; the lower half (texel j R + i) when
+    R - 1 - i - j <= w'_2 R, else the upper half (R-1-j) R + (R-1-i).
+    """
     wd = wn.detach()
     i = torch.floor(wd[..., 0] * r).clamp(0, r - 1)
     j = torch.floor(wd[..., 1] * r).clamp(0, r - 1)
     lower = (r - 1 - i - j) <= wd[..., 2] * r
     idx = torch.where(lower, j * r + i, (r - 1 - j) * r + (r - 1 - i))
     return idx.long()
+
+
+def gather_colour(terms: PairTerms, textures_flat: torch.Tensor, face_flat: torch.Tensor,
+                  settings: RasterSettings, texels: int) -> torch.Tensor:  # fmt: skip
+    """Colour c_f at p for faces ``face_flat`` (...) int64 (flat ids b * F + f) -> (..., 3).
+
+    textures_flat: (B * F * T, 3), T = R*R texels ("surface") or 3 corners ("vertex").
+    """
+    if settings.texture_type == "vertex":
+        corners = face_flat.unsqueeze(-1) * 3 + torch.arange(3, device=face_flat.device)
+        return vertex_colour(terms.wn, textures_flat[corners])
+    r = int(round(texels**0.5))
+    return textures_flat[face_flat * texels + texel_index(terms.wn, r)]

@@ -1,0 +1,29 @@
+"""The pure-PyTorch backend: the readable reference every other backend is compared with."""
+
+from __future__ import annotations
+
+from ...registry import register
+
+
+class TorchRenderer:
+    """Pair-list soft rasterizer in plain PyTorch ops; CPU and CUDA, float32 and float64."""
+
+    name = "torch"
+    devices = ("cpu", "cuda")
+    supports_float64 = True
+
+    def rasterize(self, face_vertices, textures, settings):
+        from .raster import rasterize
+
+        return rasterize(face_vertices, textures, settings)
+
+    def zbuffer(self, face_vertices, settings):
+        from .raster import zbuffer
+
+        return zbuffer(face_vertices, settings)
+
+    def __repr__(self) -> str:
+        return "TorchRenderer()"
+
+
+register("torch", TorchRenderer, install_hint="")
