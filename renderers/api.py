@@ -49,8 +49,8 @@ def validate_textures(textures, face_vertices: torch.Tensor, settings: RasterSet
         checks.texels_per_side(textures.shape[2], "textures (texture_type='surface')")
     else:
         checks.check_shape(textures, "textures (texture_type='vertex')", ("B", "F", 3, 3), dims)
-    checks.check_finite(textures, "textures")
     checks.check_same_device(face_vertices=face_vertices, textures=textures)
+    checks.check_finite(textures, "textures")
 
 
 def _backend(renderer: str | Renderer, tensor: torch.Tensor) -> Renderer:

@@ -1,0 +1,28 @@
+"""The "drjit" backend: the spec's function on Dr.Jit arrays (LLVM on CPU tensors, CUDA on CUDA tensors).
+
+Importing this package registers the backend; drjit itself is imported only by the loader, after
+:mod:`.llvm` has pointed Dr.Jit at a working libLLVM and checked it in a subprocess.
+"""
+
+from __future__ import annotations
+
+from ...registry import register
+from . import llvm as _llvm
+
+INSTALL_HINT = "pip install 'vmr[drjit]' (drjit==1.5.*, mitsuba==3.9.*) and apt-get install libllvm19"
+
+
+def _loader():
+    import sys
+
+    if "drjit" not in sys.modules:
+        _llvm.configure_llvm_path()
+    result = _llvm.probe()
+    if not result.ok:
+        raise RuntimeError(f"drjit unavailable: {result.message}")
+    from .renderer import DrJitRenderer
+
+    return DrJitRenderer(llvm_version=result.llvm_version)
+
+
+register("drjit", _loader, install_hint=INSTALL_HINT)

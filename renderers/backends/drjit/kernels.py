@@ -1,0 +1,328 @@
+"""The spec's per pixel-face terms and per-pixel reductions, written with Dr.Jit arrays.
+
+Every function here works on flat Dr.Jit arrays of one module (``drjit.llvm.ad`` for CPU
+tensors, ``drjit.cuda.ad`` for CUDA ones) and follows ``renderers/backends/torch/terms.py`` term
+by term. Work is organised around explicit pixel-face *pairs*:
+
+1. candidates: every (tile-face entry of :func:`renderers.binning.tile_bins`, pixel of that
+   tile) is one lane; the exact grown-box test (``binning.in_grown_box``) is applied per lane and
+   :func:`drjit.compress` keeps the survivors. Pairs of one face are contiguous, so the
+   backward pass's scatter-adds into the face arrays reduce within SIMD packets;
+2. per pair: barycentrics, coverage, depth, facing, colour (plain vectorized arithmetic, so
+   Dr.Jit's AD gives exact derivatives without any loop);
+3. per pixel: sums by ``scatter_add`` (softplus sum for alpha, the two softmax sums), maxima
+   and minima by ``scatter_reduce`` without gradients (softmax shift, z-buffer winner).
+
+All scalars that change between calls (sigma, gamma, image size, ...) enter as opaque values,
+so a new value never compiles a new kernel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+
+AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2), as in terms.py
+WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5), as in terms.py
+
+
+# Per-pixel sums: atomics with in-packet pre-reduction. (The LLVM default for small targets,
+# ReduceMode.Expand, evaluates every scatter in a kernel of its own.)
+SCATTER_MODE = dr.ReduceMode.Local
+
+
+@dataclass
+class Types:
+    """The Dr.Jit array types of one backend and precision."""
+
+    Float: type
+    UInt32: type
+    Int32: type
+    Bool: type
+
+
+def types_for(device_type: str, float64: bool) -> Types:
+    if device_type == "cuda":
+        import drjit.cuda.ad as m
+    else:
+        import drjit.llvm.ad as m
+    return Types(m.Float64 if float64 else m.Float, m.UInt32, m.Int32, m.Bool)
+
+
+@dataclass
+class Consts:
+    """Opaque per-call scalars (one evaluated value each, never a kernel literal)."""
+
+    sigma: object
+    gamma: object
+    thr: object
+    grow: object
+    near: object
+    far: object
+    depth_range: object
+    bg_eps: object
+    bg: tuple
+    width: object  # Float (for pixel centres)
+    height: object
+    scale: object
+    width_u: object  # UInt32 (for pixel indices)
+    texels: object  # R as Float (surface textures)
+
+
+def make_consts(t: Types, settings, texels: int) -> Consts:
+    F, U = t.Float, t.UInt32
+
+    def o(v):
+        return dr.opaque(F, float(v))
+
+    return Consts(
+        sigma=o(settings.sigma),
+        gamma=o(settings.gamma),
+        thr=o(settings.threshold),
+        grow=o(settings.sqrt_threshold),
+        near=o(settings.near),
+        far=o(settings.far),
+        depth_range=o(settings.far - settings.near),
+        bg_eps=o(settings.bg_eps),
+        bg=tuple(o(c) for c in settings.background),
+        width=o(settings.width),
+        height=o(settings.height),
+        scale=o(settings.scale),
+        width_u=dr.opaque(U, settings.width),
+        texels=o(texels),
+    )
+
+
+def candidate_pairs(t: Types, ent_bf, ent_row0, ent_col0, ent_pix0, box, c: Consts, tile: int, n_entries: int):
+    """Indices of the (tile entry, pixel-in-tile) lanes that pass the exact grown-box test.
+
+    ent_*: (N,) per tile-face entry: flat face id b*F+f, first row / column of the tile, and the
+    flat index of pixel (b, 0, 0). box: (xmin, xmax, ymin, ymax) per flat face id (no grad).
+    Returns the kept lane ids (UInt32, ascending) -- lane = entry * tile^2 + local pixel.
+    """
+    lanes = dr.arange(t.UInt32, n_entries * tile * tile)
+    e = lanes // (tile * tile)
+    local = lanes % (tile * tile)
+    bf = dr.gather(t.UInt32, ent_bf, e)
+    row = dr.gather(t.UInt32, ent_row0, e) + local // tile
+    col = dr.gather(t.UInt32, ent_col0, e) + local % tile
+    px, py = pixel_centre(t, row, col, c)
+    xlo = dr.gather(t.Float, box[0], bf) - c.grow
+    xhi = dr.gather(t.Float, box[1], bf) + c.grow
+    ylo = dr.gather(t.Float, box[2], bf) - c.grow
+    yhi = dr.gather(t.Float, box[3], bf) + c.grow
+    inside_image = (t.Float(col) < c.width) & (t.Float(row) < c.height)
+    keep = inside_image & (px >= xlo) & (px <= xhi) & (py >= ylo) & (py <= yhi)
+    return dr.compress(keep)
+
+
+def pixel_centre(t: Types, row, col, c: Consts):
+    """px = (2c + 1 - W) / s, py = (H - 1 - 2r) / s, as binning.pixel_x / pixel_y (exact integers first)."""
+    px = (t.Float(t.Int32(col) * 2 + 1) - c.width) / c.scale
+    py = (c.height - t.Float(t.Int32(row) * 2 + 1)) / c.scale
+    return px, py
+
+
+@dataclass
+class Pairs:
+    """Per pixel-face pair index arrays."""
+
+    bf: object  # UInt32 flat face id b*F + f
+    pixel: object  # UInt32 flat pixel id (b*H + r)*W + c
+    px: object
+    py: object
+
+
+def expand_pairs(t: Types, kept, ent_bf, ent_row0, ent_col0, ent_pix0, c: Consts, tile: int) -> Pairs:
+    e = kept // (tile * tile)
+    local = kept % (tile * tile)
+    bf = dr.gather(t.UInt32, ent_bf, e)
+    row = dr.gather(t.UInt32, ent_row0, e) + local // tile
+    col = dr.gather(t.UInt32, ent_col0, e) + local % tile
+    pixel = dr.gather(t.UInt32, ent_pix0, e) + row * c.width_u + col
+    px, py = pixel_centre(t, row, col, c)
+    return Pairs(bf, pixel, px, py)
+
+
+@dataclass
+class Terms:
+    """Per pair quantities of terms.PairTerms, plus what the reductions need."""
+
+    a: object  # sigmoid argument (0 where not kept, so that no inf/NaN reaches AD)
+    keep: object
+    inside01: object
+    zp: object
+    wn: tuple
+    rgb_ok: object
+
+
+def _cross(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+def _segment_d2(ax, ay, bx, by, px, py):
+    ex, ey = bx - ax, by - ay
+    l2 = ex * ex + ey * ey
+    nonzero = l2 > 0
+    tt = ((px - ax) * ex + (py - ay) * ey) / dr.select(nonzero, l2, 1.0)
+    tt = dr.clip(dr.select(nonzero, tt, 0.0), 0.0, 1.0)
+    dx, dy = px - (ax + tt * ex), py - (ay + tt * ey)
+    return dx * dx + dy * dy
+
+
+def gather_face(t: Types, fv, bf):
+    """The 9 coordinates of each pair's face from flat fv (B*F*9,), AD-attached: [[x,y,z] x 3]."""
+    base = bf * 9
+    return [[dr.gather(t.Float, fv, base + (3 * k + j)) for j in range(3)] for k in range(3)]
+
+
+def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = v
+    area = _cross(x1 - x0, y1 - y0, x2 - x0, y2 - y0)
+    area_c = dr.select(area >= 0, dr.maximum(area, AREA_EPS), dr.minimum(area, -AREA_EPS))
+    w0 = _cross(x1 - px, y1 - py, x2 - px, y2 - py) / area_c
+    w1 = _cross(x2 - px, y2 - py, x0 - px, y0 - py) / area_c
+    w2 = _cross(x0 - px, y0 - py, x1 - px, y1 - py) / area_c
+    inside01 = (w0 >= 0) & (w0 <= 1) & (w1 >= 0) & (w1 <= 1) & (w2 >= 0) & (w2 <= 1)
+    mode = settings.dist_mode
+    if mode == "euclidean":
+        d2 = dr.minimum(
+            dr.minimum(_segment_d2(x0, y0, x1, y1, px, py), _segment_d2(x1, y1, x2, y2, px, py)),
+            _segment_d2(x2, y2, x0, y0, px, py),
+        )
+        inside = (w0 > 0) & (w1 > 0) & (w2 > 0)
+        keep = inside | (d2 < c.thr)
+        a = dr.select(inside, d2, -d2) / c.sigma
+    elif mode == "barycentric":
+        m = dr.minimum(dr.minimum(w0, w1), w2)
+        d = m * dr.abs(m)  # = sign(m) m^2
+        keep = -d < c.thr
+        a = d / c.sigma
+    else:  # hard
+        keep = inside01
+        a = dr.zeros(t.Float, dr.width(w0))
+    a = dr.select(keep, a, 0.0)
+    wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
+    wsum = dr.maximum(wc0 + wc1 + wc2, WSUM_EPS)
+    wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
+    inv = wn[0] / z0 + wn[1] / z1 + wn[2] / z2
+    zp = 1.0 / dr.select(inv > 0, inv, 1.0)
+    rgb_ok = keep & (inv > 0) & (zp >= c.near) & (zp <= c.far)
+    if not settings.double_sided:
+        rgb_ok = rgb_ok & (area > 0)
+    return Terms(a=a, keep=keep, inside01=inside01, zp=zp, wn=wn, rgb_ok=rgb_ok)
+
+
+def coverage(t: Types, terms: Terms, settings):
+    """D = sigmoid(a) where kept (1 for hard coverage), 0 elsewhere."""
+    if settings.dist_mode == "hard":
+        return dr.select(terms.keep, t.Float(1.0), 0.0)
+    return dr.select(terms.keep, 1.0 / (1.0 + dr.exp(-terms.a)), 0.0)
+
+
+def softplus(a):
+    """log(1 + e^a), stable: max(a, 0) + log(1 + e^-|a|); derivative sigmoid(a)."""
+    return dr.maximum(a, 0.0) + dr.log(1.0 + dr.exp(-dr.abs(a)))
+
+
+def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
+    """Colour c_f at each pair (step 7) from flat textures (B*F*T*3,), AD-attached -> 3 Float arrays."""
+    if settings.texture_type == "vertex":
+        base = bf * 9
+        return tuple(
+            wn[0] * dr.gather(t.Float, tex, base + ch)
+            + wn[1] * dr.gather(t.Float, tex, base + (3 + ch))
+            + wn[2] * dr.gather(t.Float, tex, base + (6 + ch))
+            for ch in range(3)
+        )
+    wd = [dr.detach(w) for w in wn]
+    r = c.texels
+    rm1 = r - 1.0
+    i = dr.clip(dr.floor(wd[0] * r), 0.0, rm1)
+    j = dr.clip(dr.floor(wd[1] * r), 0.0, rm1)
+    lower = (rm1 - i - j) <= wd[2] * r
+    idx = t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))
+    base = (bf * texels + idx) * 3
+    return tuple(dr.gather(t.Float, tex, base + ch) for ch in range(3))
+
+
+def scatter_sum(t: Types, value, index, n: int, active=True):
+    out = dr.zeros(t.Float, n)
+    dr.scatter_add(out, value, index, active, mode=SCATTER_MODE)
+    return out
+
+
+def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int):
+    """Per-pixel (r, g, b, alpha) Float arrays of length n_pixels = B*H*W."""
+    v = gather_face(t, fv, pairs.bf)
+    terms = pair_terms(t, v, pairs.px, pairs.py, c, settings)
+    pixel = pairs.pixel
+    d = coverage(t, terms, settings)
+
+    # Alpha (step 4) -----------------------------------------------------------------------
+    amode, dmode = settings.alpha_mode, settings.dist_mode
+    if amode == "prod" and dmode != "hard":
+        log_t = scatter_sum(t, -softplus(terms.a), pixel, n_pixels, terms.keep)
+        alpha = 1.0 - dr.exp(log_t)
+    elif amode == "prod":  # hard coverage: any face not skipped
+        hits = scatter_sum(t, t.Float(1.0), pixel, n_pixels, terms.keep)
+        alpha = dr.select(hits > 0, t.Float(1.0), 0.0)
+    elif amode == "sum":
+        alpha = scatter_sum(t, d, pixel, n_pixels, terms.keep) / dr.opaque(t.Float, float(n_faces))
+    else:  # hard
+        hits = scatter_sum(t, t.Float(1.0), pixel, n_pixels, terms.keep & (dr.detach(d) > 0.5))
+        alpha = dr.select(hits > 0, t.Float(1.0), 0.0)
+
+    # RGB (step 8) ---------------------------------------------------------------------------
+    if settings.rgb_mode == "softmax":
+        zt = (c.far - terms.zp) / c.depth_range
+        ztd = dr.detach(zt)
+        shift = dr.full(t.Float, 0.0, n_pixels) + c.bg_eps
+        dr.scatter_reduce(dr.ReduceOp.Max, shift, ztd, pixel, terms.rgb_ok)
+        dr.eval(shift)
+        m = dr.gather(t.Float, shift, pixel)
+        arg = dr.select(terms.rgb_ok, (zt - m) / c.gamma, 0.0)
+        e = dr.select(terms.rgb_ok, d * dr.exp(arg), 0.0)
+        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
+        e_bg = dr.exp((c.bg_eps - shift) / c.gamma)
+        s0 = scatter_sum(t, e, pixel, n_pixels, terms.rgb_ok) + e_bg
+        rgb = tuple(
+            (scatter_sum(t, e * col[ch], pixel, n_pixels, terms.rgb_ok) + e_bg * c.bg[ch]) / s0 for ch in range(3)
+        )
+    else:
+        win, has = hard_winner(t, terms, pairs, n_pixels)
+        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
+        rgb = tuple(
+            dr.select(has, scatter_sum(t, col[ch], pixel, n_pixels, win), c.bg[ch]) for ch in range(3)
+        )
+    return rgb + (alpha,)
+
+
+def hard_winner(t: Types, terms: Terms, pairs: Pairs, n_pixels: int):
+    """The rgb_mode-hard winner per pixel: nearest face with p inside that reaches RGB, ties to
+    the lowest face index. Returns (win (per pair Bool), has (per pixel Bool)) and leaves the
+    per-pixel depth / face in ``terms`` via :func:`zbuffer`."""
+    zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels)
+    win = _is_winner(t, terms, pairs, zmin, fmin)
+    return win, has
+
+
+def zbuffer(t: Types, terms: Terms, pairs: Pairs, n_pixels: int):
+    """Per pixel: depth of the winner (inf where none), its flat face id (0xFFFFFFFF where none), has."""
+    cand = terms.rgb_ok & terms.inside01
+    zd = dr.detach(terms.zp)
+    zmin = dr.full(t.Float, float("inf"), n_pixels)
+    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand)
+    dr.eval(zmin)
+    at_min = cand & (zd == dr.gather(t.Float, zmin, pairs.pixel))
+    fmin = dr.full(t.UInt32, 0xFFFFFFFF, n_pixels)
+    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min)
+    dr.eval(fmin)
+    has = fmin != 0xFFFFFFFF
+    return zmin, fmin, has
+
+
+def _is_winner(t: Types, terms: Terms, pairs: Pairs, zmin, fmin):
+    cand = terms.rgb_ok & terms.inside01
+    return cand & (pairs.bf == dr.gather(t.UInt32, fmin, pairs.pixel))

@@ -1,0 +1,200 @@
+"""Torch <-> Dr.Jit glue of the "drjit" backend: the Renderer object and its autograd Function.
+
+Tensors cross the boundary through DLPack without copies (CPU tensors to ``drjit.llvm.ad``
+arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). The forward pass records
+Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward pass sets
+the output gradients on it and traverses it once (a second backward through the same graph
+re-runs the forward first).
+"""
+
+from __future__ import annotations
+
+import torch
+
+import drjit as dr
+
+from ... import binning
+from ...settings import RasterSettings
+from . import kernels as K
+
+_UINT32_LIMIT = 2**32 - 1
+
+
+def _to_dr(kind, tensor: torch.Tensor):
+    return kind(tensor.detach().contiguous().reshape(-1))
+
+
+def _sync_torch(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.current_stream(device).synchronize()
+
+
+def _sync_drjit(device: torch.device) -> None:
+    if device.type == "cuda":
+        dr.sync_thread()
+
+
+def _texels(textures: torch.Tensor, settings: RasterSettings) -> int:
+    if settings.texture_type == "vertex":
+        return 3
+    return int(round(textures.shape[2] ** 0.5))
+
+
+def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c: K.Consts) -> K.Pairs:
+    """Pixel-face pairs passing the exact grown-box test, from the tile bins (torch) expanded and
+    tested in Dr.Jit."""
+    b, f = face_vertices.shape[:2]
+    h, w = settings.height, settings.width
+    fv = face_vertices.detach()
+    bins = binning.tile_bins(fv, settings)
+    tile = bins.tile_size
+    n_tiles = bins.tiles_x * bins.tiles_y
+    counts = (bins.offsets[1:] - bins.offsets[:-1]).long()
+    n = int(bins.faces.numel())
+    if n * tile * tile > _UINT32_LIMIT or b * f * 9 > _UINT32_LIMIT or b * h * w > _UINT32_LIMIT:
+        raise ValueError(f"{n} tile-face entries of {tile}x{tile} pixels exceed 32-bit indices; render fewer images")
+    dev = fv.device
+    tile_id = torch.repeat_interleave(torch.arange(b * n_tiles, device=dev), counts, output_size=n)
+    batch = torch.div(tile_id, n_tiles, rounding_mode="floor")
+    local = tile_id - batch * n_tiles
+    ty = torch.div(local, bins.tiles_x, rounding_mode="floor")
+    tx = local - ty * bins.tiles_x
+    i32 = torch.int32
+    ent_bf = t.UInt32((batch * f + bins.faces.long()).to(i32))
+    ent_row0 = t.UInt32((ty * tile).to(i32))
+    ent_col0 = t.UInt32((tx * tile).to(i32))
+    ent_pix0 = t.UInt32((batch * (h * w)).to(i32))
+    x, y = fv[..., 0], fv[..., 1]
+    box = tuple(
+        _to_dr(t.Float, v) for v in (x.amin(-1), x.amax(-1), y.amin(-1), y.amax(-1))
+    )
+    _sync_torch(dev)
+    if n == 0:
+        kept = dr.zeros(t.UInt32, 0)
+    else:
+        kept = K.candidate_pairs(t, ent_bf, ent_row0, ent_col0, ent_pix0, box, c, tile, n)
+    return K.expand_pairs(t, kept, ent_bf, ent_row0, ent_col0, ent_pix0, c, tile)
+
+
+class _Forward:
+    """One forward evaluation in Dr.Jit (optionally recording AD), kept for the backward pass."""
+
+    def __init__(self, face_vertices, textures, settings: RasterSettings, grad_fv: bool, grad_tex: bool):
+        self.shape = face_vertices.shape
+        self.tex_shape = textures.shape
+        self.device = face_vertices.device
+        self.dtype = face_vertices.dtype
+        self.settings = settings
+        t = K.types_for(self.device.type, self.dtype == torch.float64)
+        self.t = t
+        texels = _texels(textures, settings)
+        tex_per_face = 3 if settings.texture_type == "vertex" else texels * texels
+        c = K.make_consts(t, settings, texels)
+        b, f = self.shape[:2]
+        n_pixels = b * settings.height * settings.width
+        pairs = _pairs(t, face_vertices, settings, c)
+        self.fv = _to_dr(t.Float, face_vertices)
+        self.tex = _to_dr(t.Float, textures)
+        if grad_fv:
+            dr.enable_grad(self.fv)
+        if grad_tex:
+            dr.enable_grad(self.tex)
+        self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face)
+        dr.eval(*self.outs)
+        _sync_drjit(self.device)
+        self.consumed = False
+
+    def rgba(self) -> torch.Tensor:
+        b, _ = self.shape[:2]
+        h, w = self.settings.height, self.settings.width
+        planes = [o.torch().reshape(b, h, w) for o in self.outs]
+        return torch.stack(planes, dim=1).to(self.dtype)
+
+    def backward(self, grad_rgba: torch.Tensor):
+        t = self.t
+        g = grad_rgba.detach().to(self.dtype).transpose(0, 1).contiguous()  # (4, B, H, W)
+        _sync_torch(self.device)
+        attached = []
+        for k, out in enumerate(self.outs):
+            if dr.grad_enabled(out):
+                dr.set_grad(out, _to_dr(t.Float, g[k]))
+                attached.append(out)
+        if attached:
+            dr.enqueue(dr.ADMode.Backward, *attached)
+            dr.traverse(dr.ADMode.Backward)
+        self.consumed = True
+        gfv = gtex = None
+        if dr.grad_enabled(self.fv):
+            gfv = dr.grad(self.fv)
+            dr.eval(gfv)
+        if dr.grad_enabled(self.tex):
+            gtex = dr.grad(self.tex)
+            dr.eval(gtex)
+        _sync_drjit(self.device)
+        gfv = gfv.torch().reshape(self.shape).clone() if gfv is not None else None
+        gtex = gtex.torch().reshape(self.tex_shape).clone() if gtex is not None else None
+        return gfv, gtex
+
+
+class _Rasterize(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, face_vertices, textures, settings):
+        grad_fv, grad_tex = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        state = _Forward(face_vertices, textures, settings, grad_fv, grad_tex)
+        out = state.rgba()
+        if grad_fv or grad_tex:
+            ctx.state = state
+            ctx.save_for_backward(face_vertices, textures)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_rgba):
+        face_vertices, textures = ctx.saved_tensors
+        state = ctx.state
+        if state.consumed:  # a second backward (retain_graph=True): record the graph again
+            state = _Forward(face_vertices, textures, state.settings, *ctx.needs_input_grad[:2])
+        gfv, gtex = state.backward(grad_rgba)
+        if not ctx.needs_input_grad[0]:
+            gfv = None
+        if not ctx.needs_input_grad[1]:
+            gtex = None
+        return gfv, gtex, None
+
+
+class DrJitRenderer:
+    """The spec's soft rasterizer on Dr.Jit arrays.
+
+    ``rasterize``: face_vertices (B, F, 3, 3) and textures (B, F, R*R, 3) | (B, F, 3, 3) of one
+    float dtype and device -> rgba (B, 4, H, W), differentiable w.r.t. both through autograd.
+    ``zbuffer``: face_vertices (B, F, 3, 3) -> depth (B, H, W) (-1 = none) and face index
+    (B, H, W) int64 in [0, F) (-1 = none). Inputs arrive validated (``renderers.api``).
+    """
+
+    name = "drjit"
+    devices = ("cpu", "cuda")
+    supports_float64 = True
+
+    def __init__(self, llvm_version=None):
+        self.llvm_version = llvm_version
+
+    def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
+        return _Rasterize.apply(face_vertices, textures, settings)
+
+    def zbuffer(self, face_vertices: torch.Tensor, settings: RasterSettings) -> tuple[torch.Tensor, torch.Tensor]:
+        b, f = face_vertices.shape[:2]
+        h, w = settings.height, settings.width
+        t = K.types_for(face_vertices.device.type, face_vertices.dtype == torch.float64)
+        c = K.make_consts(t, settings, 1)
+        pairs = _pairs(t, face_vertices, settings, c)
+        fv = _to_dr(t.Float, face_vertices)
+        v = K.gather_face(t, fv, pairs.bf)
+        terms = K.pair_terms(t, v, pairs.px, pairs.py, c, settings)
+        zmin, fmin, has = K.zbuffer(t, terms, pairs, b * h * w)
+        per_batch = dr.arange(t.UInt32, b * h * w) // dr.opaque(t.UInt32, h * w) * dr.opaque(t.UInt32, f)
+        depth = dr.select(has, zmin, -1.0)
+        index = dr.select(has, t.Int32(fmin - per_batch), -1)
+        dr.eval(depth, index)
+        _sync_drjit(face_vertices.device)
+        depth_t = depth.torch().reshape(b, h, w).to(face_vertices.dtype).clone()
+        index_t = index.torch().reshape(b, h, w).to(torch.int64)
+        return depth_t, index_t

@@ -1,0 +1,33 @@
+"""The ``"warp"`` backend: NVIDIA Warp kernels, one source for CPU and CUDA.
+
+- ``kernels.py``: the forward kernel (one thread per pixel over its tile's face list from
+  ``renderers.binning.tile_bins``) and the hand-written backward kernel (one thread per face over
+  the pixels of its grown box), for float32 and float64.
+- ``backend.py``: the renderer object, the ``torch.autograd.Function`` and the launches
+  (zero-copy through ``wp.from_torch``; CPU launches split over threads, see ``threads()``).
+
+Importing this package registers the backend; warp itself is imported only by the loader, so
+``import renderers`` works without it. Deterministic: every output and gradient element is
+written by a single kernel thread (no atomics), on CPU and CUDA.
+"""
+
+from __future__ import annotations
+
+from ...registry import register
+
+INSTALL_HINT = "pip install 'vmr[warp]'  (warp-lang==1.19.*)"
+
+
+def _load():
+    import warp as wp
+
+    wp.config.quiet = True  # warp < 1.19; 1.19 reads log_level
+    if hasattr(wp, "LOG_WARNING"):
+        wp.config.log_level = wp.LOG_WARNING
+    wp.init()
+    from .backend import WarpRenderer
+
+    return WarpRenderer()
+
+
+register("warp", _load, install_hint=INSTALL_HINT)

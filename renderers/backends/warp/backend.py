@@ -1,0 +1,275 @@
+"""The Warp renderer: tile-binned forward kernel, face-major hand-written backward kernel.
+
+Imported only by the loader in ``__init__.py`` (it imports warp). Tensors are shared with warp
+zero-copy (``wp.from_torch``); a CUDA tensor is computed on its own GPU, on torch's current
+stream. On CPU a warp launch runs on one thread, and warp releases the GIL while it runs, so
+each launch is split over ``threads()`` Python threads: the forward over disjoint ranges of pixels
+(balanced by the faces binned to their tiles), the backward over disjoint ranges of faces
+(balanced by the pixels of their grown boxes). Every output element is written by one kernel
+thread only, so results and gradients are bit-identical run to run, whatever the thread count
+and on CUDA as well (no atomics anywhere).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import torch
+import warp as wp
+
+from ... import binning
+from ...settings import RasterSettings
+from . import kernels as K
+
+_THREADS_ENV = "VMR_WARP_THREADS"
+# Below this many pixel-face candidates a CPU call runs in one launch: splitting costs more than it saves.
+_MIN_SPLIT_WORK = 20_000
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+_loaded: set = set()
+_load_lock = threading.Lock()
+
+
+def threads() -> int:
+    """CPU threads a launch is split over: ``$VMR_WARP_THREADS`` or the number of cores."""
+    value = os.environ.get(_THREADS_ENV)
+    if value:
+        try:
+            n = int(value)
+        except ValueError:
+            raise ValueError(f"{_THREADS_ENV}={value!r}: expected a positive integer") from None
+        if n < 1:
+            raise ValueError(f"{_THREADS_ENV}={value!r}: expected a positive integer")
+        return n
+    return max(1, os.cpu_count() or 1)
+
+
+def _executor(n: int) -> ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None or _pool._max_workers < n:
+            _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="vmr-warp")
+        return _pool
+
+
+def _scalar(dtype: torch.dtype):
+    return wp.float64 if dtype == torch.float64 else wp.float32
+
+
+def _wp(t: torch.Tensor):
+    """A flat contiguous tensor as a warp array (zero-copy); an empty one becomes a 1-element dummy."""
+    if t.numel() == 0:
+        t = torch.zeros(1, dtype=t.dtype, device=t.device)
+    return wp.from_torch(t.reshape(-1))
+
+
+class _Launcher:
+    """Launches one kernel on the device of a tensor, split over CPU threads by chunk bounds."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.wp_device = wp.device_from_torch(device)
+        self.stream = wp.stream_from_torch(torch.cuda.current_stream(device)) if device.type == "cuda" else None
+
+    def __call__(self, kernel, bounds: list[tuple[int, int]], inputs_for) -> None:
+        """bounds: [(lo, hi)] chunks of the launch index; inputs_for(lo) -> the kernel's inputs."""
+        bounds = [(lo, hi) for lo, hi in bounds if hi > lo]
+        if not bounds:
+            return
+
+        def launch(lo, hi):
+            wp.launch(kernel, dim=hi - lo, inputs=inputs_for(lo), device=self.wp_device, stream=self.stream)
+
+        key = (kernel.key, str(self.wp_device))
+        if key not in _loaded:  # first launch compiles or loads the module: once, on this thread
+            with _load_lock:
+                launch(*bounds[0])
+                _loaded.add(key)
+            bounds = bounds[1:]
+        if len(bounds) == 1 or self.device.type != "cpu":
+            for lo, hi in bounds:
+                launch(lo, hi)
+            return
+        futures = [_executor(len(bounds)).submit(launch, lo, hi) for lo, hi in bounds]
+        for fut in futures:
+            fut.result()
+
+
+def _split(weights: torch.Tensor, n: int) -> list[int]:
+    """Cut points 0 = k_0 <= ... <= k_n = len(weights) giving n runs of about equal total weight."""
+    total = len(weights)
+    if n <= 1 or total == 0:
+        return [0, total]
+    csum = torch.cumsum(weights.double(), 0)
+    targets = csum[-1] * torch.arange(1, n, dtype=torch.float64) / n
+    cuts = torch.searchsorted(csum, targets).tolist()
+    return [0] + [min(int(c) + 1, total) for c in cuts] + [total]
+
+
+def _pixel_bounds(bins: binning.TileBins, b: int, settings: RasterSettings, device: torch.device) -> list:
+    """Pixel ranges [lo, hi) (flat b, r, c order) for the forward, cut at tile rows, balanced by work."""
+    h, w = settings.height, settings.width
+    n_pix = b * h * w
+    if device.type != "cpu":
+        return [(0, n_pix)]
+    counts = (bins.offsets[1:] - bins.offsets[:-1]).reshape(b, bins.tiles_y, bins.tiles_x).long().cpu()
+    total_work = int(counts.sum()) * bins.tile_size**2
+    n = threads()
+    if n == 1 or total_work < _MIN_SPLIT_WORK:
+        return [(0, n_pix)]
+    ts = bins.tile_size
+    rows_in_tile_row = torch.tensor([min(ts, h - ty * ts) for ty in range(bins.tiles_y)], dtype=torch.float64)
+    # work of a band of tile rows: candidates (faces x pixels) plus one per pixel
+    work = (counts.sum(-1).double() * ts + w) * rows_in_tile_row  # (B, TY)
+    cuts = _split(work.reshape(-1), n)
+    starts = torch.cumsum(torch.cat([torch.zeros(1), rows_in_tile_row]), 0).long().tolist()  # row of each ty
+
+    def flat(k):  # flat pixel index where tile row k (over B * TY) begins
+        if k >= b * bins.tiles_y:
+            return n_pix
+        bb, ty = divmod(k, bins.tiles_y)
+        return (bb * h + starts[ty]) * w
+
+    return [(flat(lo), flat(hi)) for lo, hi in zip(cuts[:-1], cuts[1:])]
+
+
+def _face_bounds(ranges: torch.Tensor, device: torch.device) -> list:
+    """Face ranges [lo, hi) (flat b * F + f) for the backward, balanced by grown-box pixels."""
+    n_bf = ranges.shape[0]
+    if device.type != "cpu":
+        return [(0, n_bf)]
+    r = ranges.long()
+    work = (r[:, 1] - r[:, 0] + 1).clamp(min=0) * (r[:, 3] - r[:, 2] + 1).clamp(min=0) + 1
+    n = threads()
+    if n == 1 or int(work.sum()) < _MIN_SPLIT_WORK:
+        return [(0, n_bf)]
+    cuts = _split(work, n)
+    return list(zip(cuts[:-1], cuts[1:]))
+
+
+def _modes(settings: RasterSettings) -> tuple[int, int, int, int, int]:
+    return (
+        K.DIST_CODES[settings.dist_mode],
+        K.ALPHA_CODES[settings.alpha_mode],
+        K.RGB_CODES[settings.rgb_mode],
+        K.TEXTURE_CODES[settings.texture_type],
+        int(settings.double_sided),
+    )
+
+
+def _texel_side(texels: int, settings: RasterSettings) -> int:
+    return int(round(texels**0.5)) if settings.texture_type == "surface" else 1
+
+
+def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSettings, rgb_mode: str | None = None):
+    """Run the forward kernel. fv (B, F, 3, 3) contiguous, tex (B, F, T, 3) contiguous or None (z-buffer).
+
+    Returns rgba (B, 4, H, W), acc, shift, den (B*H*W,) of fv's dtype, winner (B*H*W,) int32, depth (B*H*W,).
+    """
+    b, f = fv.shape[:2]
+    h, w = settings.height, settings.width
+    dev, dt = fv.device, fv.dtype
+    kern = K.kernels(_scalar(dt))
+    bins = binning.tile_bins(fv, settings)
+    n_pix = b * h * w
+    rgba = torch.empty((b, 4, h, w), dtype=dt, device=dev)
+    acc, shift, den, depth = (torch.empty(n_pix, dtype=dt, device=dev) for _ in range(4))
+    winner = torch.empty(n_pix, dtype=torch.int32, device=dev)
+    texels = tex.shape[2] if tex is not None else 3
+    tex_in = tex if tex is not None else torch.zeros(1, dtype=dt, device=dev)
+    dist, alpha, rgb, tmode, ds = _modes(settings)
+    if rgb_mode is not None:
+        rgb = K.RGB_CODES[rgb_mode]
+    arrays = [_wp(fv), _wp(tex_in), _wp(bins.offsets), _wp(bins.faces)]
+    outputs = [_wp(rgba), _wp(acc), _wp(shift), _wp(den), _wp(winner), _wp(depth)]
+    s = settings
+    scalars = [
+        f, h, w, s.scale, bins.tiles_x, bins.tiles_y, bins.tile_size, texels, _texel_side(texels, s),
+        s.sigma, s.gamma, s.threshold, s.sqrt_threshold, s.near, s.far, s.far - s.near, s.bg_eps,
+        kern["vec3"](*s.background), dist, alpha, rgb, tmode, ds, int(tex is not None),
+    ]  # fmt: skip
+    _Launcher(dev)(kern["forward"], _pixel_bounds(bins, b, s, dev), lambda lo: arrays + scalars + [lo] + outputs)
+    return rgba, acc, shift, den, winner, depth
+
+
+def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor):
+    """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex)."""
+    rgba, acc, shift, den, winner = saved
+    b, f = fv.shape[:2]
+    dev, dt = fv.device, fv.dtype
+    kern = K.kernels(_scalar(dt))
+    c0, c1, r0, r1 = binning.face_pixel_ranges(fv, settings)
+    ranges = torch.stack((c0, c1, r0, r1), dim=-1).reshape(b * f, 4).to(torch.int32).contiguous()
+    grad_fv = torch.empty_like(fv)
+    grad_tex = torch.zeros_like(tex)
+    texels = tex.shape[2]
+    s = settings
+    dist, alpha, rgb, tmode, ds = _modes(s)
+    head = [_wp(fv), _wp(tex), _wp(ranges)]
+    scalars = [
+        f, s.height, s.width, s.scale, texels, _texel_side(texels, s),
+        s.sigma, s.gamma, s.threshold, s.sqrt_threshold, s.near, s.far, s.far - s.near,
+        dist, alpha, rgb, tmode, ds,
+    ]  # fmt: skip
+    tail = [_wp(rgba), _wp(acc), _wp(shift), _wp(den), _wp(winner), _wp(grad_rgba.contiguous())]
+    tail += [_wp(grad_fv), _wp(grad_tex)]
+    _Launcher(dev)(kern["backward"], _face_bounds(ranges, dev), lambda lo: head + scalars + [lo] + tail)
+    return grad_fv, grad_tex
+
+
+class _Rasterize(torch.autograd.Function):
+    """face_vertices (B, F, 3, 3), textures (B, F, T, 3) -> rgba (B, 4, H, W); exact hand-written backward."""
+
+    @staticmethod
+    def forward(ctx, face_vertices, textures, settings):
+        fv = face_vertices.detach().contiguous()
+        tex = textures.detach().contiguous()
+        rgba, acc, shift, den, winner, _ = _forward(fv, tex, settings)
+        ctx.settings = settings
+        ctx.save_for_backward(fv, tex, rgba, acc, shift, den, winner)
+        return rgba
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_rgba):
+        fv, tex, rgba, acc, shift, den, winner = ctx.saved_tensors
+        if not (ctx.needs_input_grad[0] or ctx.needs_input_grad[1]):
+            return None, None, None
+        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, (rgba, acc, shift, den, winner), grad_rgba)
+        return (
+            grad_fv if ctx.needs_input_grad[0] else None,
+            grad_tex if ctx.needs_input_grad[1] else None,
+            None,
+        )
+
+
+class WarpRenderer:
+    """The ``"warp"`` backend (see the package docstring)."""
+
+    name = "warp"
+    devices = ("cpu", "cuda")
+    supports_float64 = True
+
+    def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
+        """face_vertices (B, F, 3, 3), textures (B, F, R*R, 3) or (B, F, 3, 3) -> rgba (B, 4, H, W).
+
+        Same dtype and device as the inputs; differentiable w.r.t. both through autograd.
+        Concretely, ``rgba[b, :3, r, c]`` is the colour and ``rgba[b, 3, r, c]`` the alpha at the
+        centre of pixel (r, c), row 0 at the top.
+        """
+        return _Rasterize.apply(face_vertices, textures, settings)
+
+    def zbuffer(self, face_vertices: torch.Tensor, settings: RasterSettings) -> tuple[torch.Tensor, torch.Tensor]:
+        """face_vertices (B, F, 3, 3) -> depth (B, H, W) of the hard-RGB winner, face index (B, H, W) int64.
+
+        Both are -1 where no face wins; no gradient.
+        """
+        b = face_vertices.shape[0]
+        h, w = settings.height, settings.width
+        with torch.no_grad():
+            fv = face_vertices.detach().contiguous()
+            *_, winner, depth = _forward(fv, None, settings, rgb_mode="hard")
+        return depth.reshape(b, h, w), winner.reshape(b, h, w).long()

@@ -1,0 +1,593 @@
+"""Warp kernels of the soft rasterizer (``../shared/spec/soft-rasterizer.md``), one source for CPU and CUDA.
+
+Imported only by the backend's loader (it imports warp). :func:`kernels` builds, once per scalar
+type (``wp.float32`` / ``wp.float64``), three kernels that follow ``renderers/backends/torch/terms.py``
+term by term:
+
+- ``forward``: one thread per pixel; it walks the face list of its 8x8 tile (``binning.tile_bins``)
+  twice for softmax RGB (pass 1: alpha sums, the softmax shift m and the hard winner; pass 2: the
+  shifted softmax sums), once otherwise. It writes the RGBA image and, for the backward, the
+  per-pixel L (prod) or D-sum (sum), m, the softmax denominator and the hard winner.
+- ``backward``: one thread per face (face-major); it walks the pixels of the face's grown box
+  (``binning.face_pixel_ranges``), recomputes the pair's terms and adds its hand-derived
+  contribution to dLoss/d(corners) in registers and to dLoss/d(texels) of its own face. A face's
+  gradients are written by exactly one thread, in a fixed pixel order: no atomics, so gradients
+  are bit-identical run to run on CPU and CUDA alike.
+- ``face_ranges`` is done in torch by ``binning``; the kernels apply the exact grown-box test
+  (``binning.in_grown_box``) per pair.
+
+Modes are int kernel arguments (branches, not recompiles); sigma, gamma, image size, ... are
+arguments too, so each scalar type compiles once per process (then cached on disk by warp).
+"""
+
+import warp as wp
+
+# Mode codes (kernel int arguments), in the order of settings.DIST_MODES etc.
+DIST_CODES = {"euclidean": 0, "barycentric": 1, "hard": 2}
+ALPHA_CODES = {"prod": 0, "sum": 1, "hard": 2}
+RGB_CODES = {"softmax": 0, "hard": 1}
+TEXTURE_CODES = {"surface": 0, "vertex": 1}
+
+AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2; terms.AREA_EPS)
+WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5; terms.WSUM_EPS)
+SOFTPLUS_LINEAR = 20.0  # softplus(a) = a above this, as torch.nn.functional.softplus
+
+
+def _build(T):
+    vec3 = wp.types.vector(length=3, dtype=T)
+    vec4 = wp.types.vector(length=4, dtype=T)
+    zero = T(0.0)
+    one = T(1.0)
+
+    @wp.func
+    def log1p_(x: T):
+        # Goldberg's accurate log1p from log
+        u = one + x
+        if u == one:
+            return x
+        return wp.log(u) * x / (u - one)
+
+    @wp.func
+    def expm1_(x: T):
+        # Kahan's accurate expm1 from exp
+        u = wp.exp(x)
+        if u == one:
+            return x
+        um1 = u - one
+        if um1 == -one:
+            return -one
+        return um1 * x / wp.log(u)
+
+    @wp.func
+    def softplus_(a: T):
+        if a > T(SOFTPLUS_LINEAR):
+            return a
+        return log1p_(wp.exp(a))
+
+    @wp.func
+    def sigmoid_(a: T):
+        return one / (one + wp.exp(-a))
+
+    @wp.func
+    def load_corner(fv: wp.array(dtype=T), base: int, k: int):
+        o = base + 3 * k
+        return vec3(fv[o], fv[o + 1], fv[o + 2])
+
+    @wp.func
+    def seg_d2(ax: T, ay: T, bx: T, by: T, px: T, py: T):
+        ex = bx - ax
+        ey = by - ay
+        l2 = ex * ex + ey * ey
+        t = zero
+        if l2 > zero:
+            t = ((px - ax) * ex + (py - ay) * ey) / l2
+        t = wp.clamp(t, zero, one)
+        dx = px - (ax + t * ex)
+        dy = py - (ay + t * ey)
+        return dx * dx + dy * dy
+
+    @wp.func
+    def seg_d2_bwd(ax: T, ay: T, bx: T, by: T, px: T, py: T, g: T):
+        """Adjoint of seg_d2: dLoss/d(ax, ay, bx, by) for dLoss/d(d2) = g, as a 4-vector (a, b)."""
+        ex = bx - ax
+        ey = by - ay
+        l2 = ex * ex + ey * ey
+        traw = zero
+        if l2 > zero:
+            traw = ((px - ax) * ex + (py - ay) * ey) / l2
+        t = wp.clamp(traw, zero, one)
+        dx = px - (ax + t * ex)
+        dy = py - (ay + t * ey)
+        gdx = T(2.0) * g * dx
+        gdy = T(2.0) * g * dy
+        # d = p - (1 - t) a - t b
+        gax = -(one - t) * gdx
+        gay = -(one - t) * gdy
+        gbx = -t * gdx
+        gby = -t * gdy
+        if l2 > zero and traw >= zero and traw <= one:
+            gt = -(gdx * ex + gdy * ey)
+            ux = px - ax
+            uy = py - ay
+            gnum = gt / l2
+            gl2 = -gt * traw / l2
+            gax += gnum * (-ex - ux) - T(2.0) * gl2 * ex
+            gay += gnum * (-ey - uy) - T(2.0) * gl2 * ey
+            gbx += gnum * ux + T(2.0) * gl2 * ex
+            gby += gnum * uy + T(2.0) * gl2 * ey
+        return vec4(gax, gay, gbx, gby)
+
+    @wp.func
+    def clamped_area(area: T):
+        ac = area
+        if area >= zero:
+            if area < T(AREA_EPS):
+                ac = T(AREA_EPS)
+        else:
+            if area > -T(AREA_EPS):
+                ac = -T(AREA_EPS)
+        return ac
+
+    @wp.func
+    def pair_fwd(v0: vec3, v1: vec3, v2: vec3, px: T, py: T, grow: T, thr: T, sigma: T, dist_mode: int):
+        """Steps 1-5 for one pixel-face pair -> keep, inside01, a, w' (vec3), z_p, doubled signed area."""
+        x0 = v0[0]
+        y0 = v0[1]
+        x1 = v1[0]
+        y1 = v1[1]
+        x2 = v2[0]
+        y2 = v2[1]
+        keep = int(1)
+        if px < wp.min(wp.min(x0, x1), x2) - grow or px > wp.max(wp.max(x0, x1), x2) + grow:
+            keep = 0
+        if py < wp.min(wp.min(y0, y1), y2) - grow or py > wp.max(wp.max(y0, y1), y2) + grow:
+            keep = 0
+        area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
+        ac = clamped_area(area)
+        w0 = ((x1 - px) * (y2 - py) - (y1 - py) * (x2 - px)) / ac
+        w1 = ((x2 - px) * (y0 - py) - (y2 - py) * (x0 - px)) / ac
+        w2 = ((x0 - px) * (y1 - py) - (y0 - py) * (x1 - px)) / ac
+        inside01 = int(0)
+        if w0 >= zero and w0 <= one and w1 >= zero and w1 <= one and w2 >= zero and w2 <= one:
+            inside01 = 1
+        a = zero
+        if dist_mode == 0:
+            d2 = wp.min(
+                wp.min(seg_d2(x0, y0, x1, y1, px, py), seg_d2(x1, y1, x2, y2, px, py)),
+                seg_d2(x2, y2, x0, y0, px, py),
+            )
+            if w0 > zero and w1 > zero and w2 > zero:
+                a = d2 / sigma
+            else:
+                if d2 >= thr:
+                    keep = 0
+                a = -d2 / sigma
+        elif dist_mode == 1:
+            m = wp.min(wp.min(w0, w1), w2)
+            d = wp.sign(m) * m * m
+            if -d >= thr:
+                keep = 0
+            a = d / sigma
+        else:
+            if inside01 == 0:
+                keep = 0
+        wc0 = wp.clamp(w0, zero, one)
+        wc1 = wp.clamp(w1, zero, one)
+        wc2 = wp.clamp(w2, zero, one)
+        sc = wp.max(wc0 + wc1 + wc2, T(WSUM_EPS))
+        wn = vec3(wc0 / sc, wc1 / sc, wc2 / sc)
+        zp = one / (wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2])
+        return keep, inside01, a, wn, zp, area
+
+    @wp.func
+    def reaches_rgb(keep: int, zp: T, area: T, near: T, far: T, double_sided: int):
+        ok = int(0)
+        if keep != 0 and zp >= near and zp <= far:
+            if double_sided != 0 or area > zero:
+                ok = 1
+        return ok
+
+    @wp.func
+    def texel_of(wn: vec3, R: int):
+        fr = T(R)
+        i = wp.clamp(int(wp.floor(wn[0] * fr)), 0, R - 1)
+        j = wp.clamp(int(wp.floor(wn[1] * fr)), 0, R - 1)
+        idx = (R - 1 - j) * R + (R - 1 - i)
+        if T(R - 1 - i - j) <= wn[2] * fr:
+            idx = j * R + i
+        return idx
+
+    @wp.func
+    def face_colour(tex: wp.array(dtype=T), tbase: int, wn: vec3, tex_mode: int, R: int):
+        """c_f at p (step 7); tbase = flat index of texel 0 of the face."""
+        if tex_mode == 1:
+            c = vec3(zero, zero, zero)
+            for k in range(3):
+                o = tbase + 3 * k
+                c += wn[k] * vec3(tex[o], tex[o + 1], tex[o + 2])
+            return c
+        o = tbase + 3 * texel_of(wn, R)
+        return vec3(tex[o], tex[o + 1], tex[o + 2])
+
+    @wp.func
+    def geom_bwd(
+        v0: vec3, v1: vec3, v2: vec3, px: T, py: T, sigma: T, dist_mode: int, ga: T, gzp: T, gwn_in: vec3
+    ):
+        """Adjoint of pair_fwd's a, z_p and w': dLoss/d(corner k) as three vec3 (x, y, z)."""
+        x0 = v0[0]
+        y0 = v0[1]
+        x1 = v1[0]
+        y1 = v1[1]
+        x2 = v2[0]
+        y2 = v2[1]
+        g0 = vec3(zero, zero, zero)
+        g1 = vec3(zero, zero, zero)
+        g2 = vec3(zero, zero, zero)
+        area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
+        ac = clamped_area(area)
+        n0 = (x1 - px) * (y2 - py) - (y1 - py) * (x2 - px)
+        n1 = (x2 - px) * (y0 - py) - (y2 - py) * (x0 - px)
+        n2 = (x0 - px) * (y1 - py) - (y0 - py) * (x1 - px)
+        w = vec3(n0 / ac, n1 / ac, n2 / ac)
+        wc = vec3(wp.clamp(w[0], zero, one), wp.clamp(w[1], zero, one), wp.clamp(w[2], zero, one))
+        s = wc[0] + wc[1] + wc[2]
+        sc = wp.max(s, T(WSUM_EPS))
+        wn = wc / sc
+        # depth: zp = 1 / q, q = sum wn_k / z_k
+        q = wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2]
+        gq = -gzp / (q * q)
+        gwn = gwn_in + vec3(gq / v0[2], gq / v1[2], gq / v2[2])
+        g0[2] = -gq * wn[0] / (v0[2] * v0[2])
+        g1[2] = -gq * wn[1] / (v1[2] * v1[2])
+        g2[2] = -gq * wn[2] / (v2[2] * v2[2])
+        # normalisation and clipping of w
+        gsc = zero
+        if s >= T(WSUM_EPS):
+            gsc = -(gwn[0] * wc[0] + gwn[1] * wc[1] + gwn[2] * wc[2]) / (sc * sc)
+        gw = vec3(zero, zero, zero)
+        for k in range(3):
+            if w[k] >= zero and w[k] <= one:
+                gw[k] = gwn[k] / sc + gsc
+        # coverage
+        if dist_mode == 0:
+            inside = w[0] > zero and w[1] > zero and w[2] > zero
+            gd2 = ga / sigma
+            if not inside:
+                gd2 = -gd2
+            s01 = seg_d2(x0, y0, x1, y1, px, py)
+            s12 = seg_d2(x1, y1, x2, y2, px, py)
+            s20 = seg_d2(x2, y2, x0, y0, px, py)
+            m1 = wp.min(s01, s12)
+            # torch.minimum's adjoint: ties split the gradient in halves
+            gm1 = zero
+            g20 = zero
+            if m1 == s20:
+                gm1 = T(0.5) * gd2
+                g20 = T(0.5) * gd2
+            elif m1 < s20:
+                gm1 = gd2
+            else:
+                g20 = gd2
+            g01 = zero
+            g12 = zero
+            if s01 == s12:
+                g01 = T(0.5) * gm1
+                g12 = T(0.5) * gm1
+            elif s01 < s12:
+                g01 = gm1
+            else:
+                g12 = gm1
+            if g01 != zero:
+                e = seg_d2_bwd(x0, y0, x1, y1, px, py, g01)
+                g0[0] += e[0]
+                g0[1] += e[1]
+                g1[0] += e[2]
+                g1[1] += e[3]
+            if g12 != zero:
+                e = seg_d2_bwd(x1, y1, x2, y2, px, py, g12)
+                g1[0] += e[0]
+                g1[1] += e[1]
+                g2[0] += e[2]
+                g2[1] += e[3]
+            if g20 != zero:
+                e = seg_d2_bwd(x2, y2, x0, y0, px, py, g20)
+                g2[0] += e[0]
+                g2[1] += e[1]
+                g0[0] += e[2]
+                g0[1] += e[3]
+        elif dist_mode == 1:
+            m = wp.min(wp.min(w[0], w[1]), w[2])
+            gm = (ga / sigma) * T(2.0) * wp.sign(m) * m
+            ties = int(0)
+            for k in range(3):
+                if w[k] == m:
+                    ties += 1
+            for k in range(3):
+                if w[k] == m:
+                    gw[k] = gw[k] + gm / T(ties)
+        # w_k = n_k / ac
+        gac = -(gw[0] * n0 + gw[1] * n1 + gw[2] * n2) / (ac * ac)
+        gn0 = gw[0] / ac
+        gn1 = gw[1] / ac
+        gn2 = gw[2] / ac
+        # n0 = (x1-px)(y2-py) - (y1-py)(x2-px)
+        g1[0] += gn0 * (y2 - py)
+        g2[1] += gn0 * (x1 - px)
+        g1[1] += -gn0 * (x2 - px)
+        g2[0] += -gn0 * (y1 - py)
+        # n1 = (x2-px)(y0-py) - (y2-py)(x0-px)
+        g2[0] += gn1 * (y0 - py)
+        g0[1] += gn1 * (x2 - px)
+        g2[1] += -gn1 * (x0 - px)
+        g0[0] += -gn1 * (y2 - py)
+        # n2 = (x0-px)(y1-py) - (y0-py)(x1-px)
+        g0[0] += gn2 * (y1 - py)
+        g1[1] += gn2 * (x0 - px)
+        g0[1] += -gn2 * (x1 - px)
+        g1[0] += -gn2 * (y0 - py)
+        # area (gradient blocked where it was clamped)
+        if ac == area:
+            g0[0] += gac * (y1 - y2)
+            g1[0] += gac * (y2 - y0)
+            g2[0] += gac * (y0 - y1)
+            g0[1] += gac * (x2 - x1)
+            g1[1] += gac * (x0 - x2)
+            g2[1] += gac * (x1 - x0)
+        return g0, g1, g2
+
+    @wp.kernel(enable_backward=False)
+    def forward(
+        fv: wp.array(dtype=T),
+        tex: wp.array(dtype=T),
+        offsets: wp.array(dtype=wp.int32),
+        tile_faces: wp.array(dtype=wp.int32),
+        n_faces: int,
+        height: int,
+        width: int,
+        scale: int,
+        tiles_x: int,
+        tiles_y: int,
+        tile_size: int,
+        texels: int,
+        tex_r: int,
+        sigma: T,
+        gamma: T,
+        thr: T,
+        grow: T,
+        near: T,
+        far: T,
+        far_minus_near: T,
+        bg_eps: T,
+        background: vec3,
+        dist_mode: int,
+        alpha_mode: int,
+        rgb_mode: int,
+        tex_mode: int,
+        double_sided: int,
+        has_tex: int,
+        pixel_offset: int,
+        rgba: wp.array(dtype=T),
+        acc_out: wp.array(dtype=T),
+        shift_out: wp.array(dtype=T),
+        den_out: wp.array(dtype=T),
+        winner_out: wp.array(dtype=wp.int32),
+        depth_out: wp.array(dtype=T),
+    ):
+        pix = wp.tid() + pixel_offset
+        hw = height * width
+        b = pix // hw
+        rem = pix - b * hw
+        r = rem // width
+        c = rem - r * width
+        tile = (b * tiles_y + r // tile_size) * tiles_x + c // tile_size
+        start = int(offsets[tile])
+        end = int(offsets[tile + 1])
+        px = T(2 * c + 1 - width) / T(scale)
+        py = T(height - 1 - 2 * r) / T(scale)
+        # pass 1: alpha, softmax shift, hard winner
+        acc = zero  # L (prod) or sum of D (sum)
+        hit = int(0)  # any face kept (prod with hard coverage) / any D > 0.5 (hard alpha)
+        shift = bg_eps
+        best_z = zero
+        best_f = int(-1)
+        best_wn = vec3(zero, zero, zero)
+        for e in range(start, end):
+            f = int(tile_faces[e])
+            base = (b * n_faces + f) * 9
+            v0 = load_corner(fv, base, 0)
+            v1 = load_corner(fv, base, 1)
+            v2 = load_corner(fv, base, 2)
+            keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, grow, thr, sigma, dist_mode)
+            if keep == 0:
+                continue
+            d = one
+            if dist_mode != 2:
+                d = sigmoid_(a)
+            if alpha_mode == 0:
+                if dist_mode == 2:
+                    hit = 1
+                else:
+                    acc = acc - softplus_(a)
+            elif alpha_mode == 1:
+                acc = acc + d
+            else:
+                if d > T(0.5):
+                    hit = 1
+            if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
+                if rgb_mode == 0:
+                    shift = wp.max(shift, (far - zp) / far_minus_near)
+                elif inside01 != 0:
+                    if best_f < 0 or zp < best_z:
+                        best_z = zp
+                        best_f = f
+                        best_wn = wn
+        alpha = zero
+        if alpha_mode == 0:
+            if dist_mode == 2:
+                alpha = T(hit)
+            else:
+                alpha = -expm1_(acc)
+        elif alpha_mode == 1:
+            alpha = acc / T(n_faces)
+        else:
+            alpha = T(hit)
+        colour = background
+        den = one
+        if rgb_mode == 0:
+            # pass 2: shifted softmax sums
+            e_bg = wp.exp((bg_eps - shift) / gamma)
+            num = e_bg * background
+            den = e_bg
+            for e in range(start, end):
+                f = int(tile_faces[e])
+                base = (b * n_faces + f) * 9
+                v0 = load_corner(fv, base, 0)
+                v1 = load_corner(fv, base, 1)
+                v2 = load_corner(fv, base, 2)
+                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, grow, thr, sigma, dist_mode)
+                if reaches_rgb(keep, zp, area, near, far, double_sided) == 0:
+                    continue
+                d = one
+                if dist_mode != 2:
+                    d = sigmoid_(a)
+                wgt = d * wp.exp(((far - zp) / far_minus_near - shift) / gamma)
+                cf = face_colour(tex, (b * n_faces + f) * texels * 3, wn, tex_mode, tex_r)
+                num += wgt * cf
+                den += wgt
+            colour = num / den
+        elif best_f >= 0 and has_tex != 0:
+            colour = face_colour(tex, (b * n_faces + best_f) * texels * 3, best_wn, tex_mode, tex_r)
+        o = (b * 4) * hw + rem
+        rgba[o] = colour[0]
+        rgba[o + hw] = colour[1]
+        rgba[o + 2 * hw] = colour[2]
+        rgba[o + 3 * hw] = alpha
+        acc_out[pix] = acc
+        shift_out[pix] = shift
+        den_out[pix] = den
+        winner_out[pix] = best_f
+        if best_f >= 0:
+            depth_out[pix] = best_z
+        else:
+            depth_out[pix] = -one
+
+    @wp.kernel(enable_backward=False)
+    def backward(
+        fv: wp.array(dtype=T),
+        tex: wp.array(dtype=T),
+        ranges: wp.array(dtype=wp.int32),
+        n_faces: int,
+        height: int,
+        width: int,
+        scale: int,
+        texels: int,
+        tex_r: int,
+        sigma: T,
+        gamma: T,
+        thr: T,
+        grow: T,
+        near: T,
+        far: T,
+        far_minus_near: T,
+        dist_mode: int,
+        alpha_mode: int,
+        rgb_mode: int,
+        tex_mode: int,
+        double_sided: int,
+        face_offset: int,
+        rgba: wp.array(dtype=T),
+        acc_in: wp.array(dtype=T),
+        shift_in: wp.array(dtype=T),
+        den_in: wp.array(dtype=T),
+        winner_in: wp.array(dtype=wp.int32),
+        grad_rgba: wp.array(dtype=T),
+        grad_fv: wp.array(dtype=T),
+        grad_tex: wp.array(dtype=T),
+    ):
+        bf = wp.tid() + face_offset
+        b = bf // n_faces
+        f = bf - b * n_faces
+        c0 = int(ranges[4 * bf])
+        c1 = int(ranges[4 * bf + 1])
+        r0 = int(ranges[4 * bf + 2])
+        r1 = int(ranges[4 * bf + 3])
+        base = bf * 9
+        tbase = bf * texels * 3
+        v0 = load_corner(fv, base, 0)
+        v1 = load_corner(fv, base, 1)
+        v2 = load_corner(fv, base, 2)
+        g0 = vec3(zero, zero, zero)
+        g1 = vec3(zero, zero, zero)
+        g2 = vec3(zero, zero, zero)
+        hw = height * width
+        for r in range(r0, r1 + 1):
+            py = T(height - 1 - 2 * r) / T(scale)
+            for c in range(c0, c1 + 1):
+                px = T(2 * c + 1 - width) / T(scale)
+                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, grow, thr, sigma, dist_mode)
+                if keep == 0:
+                    continue
+                rem = r * width + c
+                pix = b * hw + rem
+                o = (b * 4) * hw + rem
+                g_alpha = grad_rgba[o + 3 * hw]
+                g_rgb = vec3(grad_rgba[o], grad_rgba[o + hw], grad_rgba[o + 2 * hw])
+                d = one
+                if dist_mode != 2:
+                    d = sigmoid_(a)
+                ga = zero
+                gzp = zero
+                gwn = vec3(zero, zero, zero)
+                gc = vec3(zero, zero, zero)
+                if dist_mode != 2:
+                    if alpha_mode == 0:
+                        ga = g_alpha * wp.exp(acc_in[pix]) * d
+                    elif alpha_mode == 1:
+                        ga = g_alpha * d * (one - d) / T(n_faces)
+                if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
+                    if rgb_mode == 0:
+                        den = den_in[pix]
+                        e = wp.exp(((far - zp) / far_minus_near - shift_in[pix]) / gamma)
+                        wgt = d * e
+                        cf = face_colour(tex, tbase, wn, tex_mode, tex_r)
+                        img = vec3(rgba[o], rgba[o + hw], rgba[o + 2 * hw])
+                        g_w = wp.dot(g_rgb, cf - img) / den
+                        if dist_mode != 2:
+                            ga += g_w * d * (one - d) * e
+                        gzp = -(g_w * wgt / gamma) / far_minus_near
+                        gc = g_rgb * (wgt / den)
+                    elif winner_in[pix] == f:
+                        gc = g_rgb
+                if tex_mode == 1:
+                    for k in range(3):
+                        t = tbase + 3 * k
+                        gwn[k] = gc[0] * tex[t] + gc[1] * tex[t + 1] + gc[2] * tex[t + 2]
+                        grad_tex[t] = grad_tex[t] + wn[k] * gc[0]
+                        grad_tex[t + 1] = grad_tex[t + 1] + wn[k] * gc[1]
+                        grad_tex[t + 2] = grad_tex[t + 2] + wn[k] * gc[2]
+                elif gc[0] != zero or gc[1] != zero or gc[2] != zero:
+                    t = tbase + 3 * texel_of(wn, tex_r)
+                    grad_tex[t] = grad_tex[t] + gc[0]
+                    grad_tex[t + 1] = grad_tex[t + 1] + gc[1]
+                    grad_tex[t + 2] = grad_tex[t + 2] + gc[2]
+                if ga != zero or gzp != zero or gwn[0] != zero or gwn[1] != zero or gwn[2] != zero:
+                    e0, e1, e2 = geom_bwd(v0, v1, v2, px, py, sigma, dist_mode, ga, gzp, gwn)
+                    g0 += e0
+                    g1 += e1
+                    g2 += e2
+        for k in range(3):
+            grad_fv[base + k] = g0[k]
+            grad_fv[base + 3 + k] = g1[k]
+            grad_fv[base + 6 + k] = g2[k]
+
+    return {"forward": forward, "backward": backward, "vec3": vec3}
+
+
+# Both scalar types are built at import, always in the same order: warp hashes a module over all of
+# its kernels, so building one type later would change the hash and compile the module a second time.
+_KERNELS = {wp.float32: _build(wp.float32), wp.float64: _build(wp.float64)}
+
+
+def kernels(scalar_type) -> dict:
+    """{"forward", "backward", "vec3"} for ``wp.float32`` or ``wp.float64``."""
+    return _KERNELS[scalar_type]
