@@ -223,7 +223,7 @@ class PerspectiveCamera:
 
     @staticmethod
     def look_at(eye: torch.Tensor, at: torch.Tensor, fov_degrees: float, image_size: tuple[int, int],
-                up: torch.Tensor | None = None) -> "PerspectiveCamera":  # fmt: skip
+                up: torch.Tensor | None = None) -> PerspectiveCamera:  # fmt: skip
         R, t = look_at(eye, at, up)
         K = intrinsics_from_fov(fov_degrees, image_size, eye.shape[0], eye.dtype, eye.device)
         return PerspectiveCamera(K, R, t, tuple(image_size))

@@ -137,7 +137,7 @@ class RasterSettings:
     def sqrt_threshold(self) -> float:
         return math.sqrt(self.threshold)
 
-    def replace(self, **changes) -> "RasterSettings":
+    def replace(self, **changes) -> RasterSettings:
         """A copy with some fields changed (validated again)."""
         if "image_size" not in changes:
             changes["image_size"] = self._hw

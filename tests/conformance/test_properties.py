@@ -2,7 +2,8 @@
 outputs in [0, 1] and finite gradients on every backend."""
 
 import torch
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import renderers
 
