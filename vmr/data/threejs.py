@@ -132,9 +132,9 @@ def load_threejs_json(
 
     targets = d.get("morphTargets") or []
     if targets:
-        frames = np.stack(
-            [np.asarray(t["vertices"], dtype=np.float64).reshape(-1, 3) / scale for t in targets]
-        ).astype(np.float32)
+        frames = np.stack([np.asarray(t["vertices"], dtype=np.float64).reshape(-1, 3) / scale for t in targets]).astype(
+            np.float32
+        )
         if frames.shape[1] != len(verts):
             raise ValueError(f"{path}: morph targets have {frames.shape[1]} vertices, base has {len(verts)}")
     else:

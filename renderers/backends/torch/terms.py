@@ -23,6 +23,10 @@ from ...settings import RasterSettings
 
 AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2)
 WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5)
+# Floor of sum_k w'_k / z_k. It is > 0 except when every clipped barycentric is exactly 0 (a face
+# collapsed to a point or a line through p), where the spec's z_p = 1/0 is beyond far anyway; the
+# floor keeps that z_p finite (1e12 > far) so that its unused gradient is 0 instead of NaN.
+ZINV_EPS = 1e-12
 
 
 @dataclass
@@ -86,7 +90,7 @@ def pair_terms(v: torch.Tensor, px: torch.Tensor, py: torch.Tensor, settings: Ra
     wc = w.clamp(0.0, 1.0)
     wn = wc / wc.sum(dim=-1, keepdim=True).clamp(min=WSUM_EPS)
     z = torch.stack((z0, z1, z2), dim=-1)
-    zp = 1.0 / (wn / z).sum(dim=-1)
+    zp = 1.0 / (wn / z).sum(dim=-1).clamp(min=ZINV_EPS)
     rgb_ok = keep & (zp >= settings.near) & (zp <= settings.far)
     if not settings.double_sided:
         rgb_ok = rgb_ok & (area > 0)

@@ -1,0 +1,1 @@
+"""Data: animated animal assets, keypoints, synthetic collections, ground-truth and real videos."""

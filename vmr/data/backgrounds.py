@@ -1,0 +1,275 @@
+"""Photographic backgrounds for rendered samples.
+
+Sources (all return float32 RGB in [0, 1] of the asked size, drawn with a caller's
+``numpy.random.Generator`` so that a seed fixes every choice):
+
+- :class:`DavisRegions`: random square regions of DAVIS frames that avoid the masked animal
+  (mask dilated by ``margin`` pixels); a region is accepted only if it contains no dilated-mask
+  pixel. When no free region of at least ``min_side`` exists in a frame after ``tries``
+  attempts, another frame is tried; frames that are mostly animal fall back to inpainting.
+- :class:`DavisInpainted`: a DAVIS frame with the animal removed by ``cv2.inpaint`` (Telea) over
+  the dilated mask, then a random square region of it.
+- :class:`ImageFolder`: user-supplied images (jpg/png), random square regions.
+- :class:`Solid`: a random smooth gradient (no data needed; the fallback in tests).
+
+:func:`make_background_source` builds one from a short spec string
+("davis", "davis-inpaint", "mixed", "solid", or a folder path).
+
+DAVIS frames that show an animal outside the mask are left out (:data:`UNANNOTATED_FROM`).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp")
+#: DAVIS sequences whose later frames show a second, unannotated animal (a white camel walks in
+#: behind the masked one from about frame 15): frames from this index on are not used as backgrounds.
+UNANNOTATED_FROM = {"camel": 15}
+
+
+def default_data_root() -> Path:
+    """``../shared/data`` next to the repository (the project's convention), else /work/shared/data."""
+    here = Path(__file__).resolve().parents[3] / "shared" / "data"
+    return here if here.exists() else Path("/work/shared/data")
+
+
+def read_rgb(path) -> np.ndarray:
+    """An image file -> (H, W, 3) uint8 RGB; ValueError when unreadable."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"cannot read image {path}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path) -> np.ndarray:
+    """A mask PNG -> (H, W) bool (any channel > 127)."""
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        raise ValueError(f"cannot read mask {path}")
+    if m.ndim == 3:
+        m = m.max(axis=2)
+    if m.dtype == np.uint8:
+        return m > 127
+    top = float(m.max())
+    return m > (0.5 * top if top > 1 else 0.5)
+
+
+def _resize_square(region: np.ndarray, size: int) -> np.ndarray:
+    interp = cv2.INTER_AREA if region.shape[0] > size else cv2.INTER_LINEAR
+    return cv2.resize(region, (size, size), interpolation=interp).astype(np.float32) / 255.0
+
+
+def _random_square(img: np.ndarray, rng: np.random.Generator, size: int, min_frac: float = 0.35) -> np.ndarray:
+    h, w = img.shape[:2]
+    side = int(rng.uniform(min_frac, 1.0) * min(h, w))
+    side = max(side, 1)
+    y = int(rng.integers(0, h - side + 1))
+    x = int(rng.integers(0, w - side + 1))
+    out = img[y : y + side, x : x + side]
+    if rng.random() < 0.5:
+        out = out[:, ::-1]
+    return _resize_square(np.ascontiguousarray(out), size)
+
+
+def davis_sequences(data_root=None) -> list[tuple[Path, Path]]:
+    """[(frames dir, masks dir)] of every DAVIS 480p sequence under ``data_root/davis2016``."""
+    root = Path(data_root) if data_root is not None else default_data_root()
+    base = root / "davis2016"
+    seqs = []
+    for d in sorted((base / "JPEGImages" / "480p").glob("*")):
+        m = base / "Annotations" / "480p" / d.name
+        if d.is_dir() and m.is_dir():
+            seqs.append((d, m))
+    return seqs
+
+
+@lru_cache(maxsize=256)
+def _davis_frame(frame_path: str, mask_path: str, margin: int):
+    img = read_rgb(frame_path)
+    mask = read_mask(mask_path)
+    k = 2 * margin + 1
+    dil = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    return img, dil
+
+
+class BackgroundSource:
+    """Draws (size, size, 3) float32 RGB backgrounds with a caller's generator."""
+
+    name = "base"
+
+    def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Solid(BackgroundSource):
+    """A random two-colour vertical/horizontal gradient with mild noise."""
+
+    name = "solid"
+
+    def sample(self, rng, size):
+        c0, c1 = rng.uniform(0.1, 0.9, 3), rng.uniform(0.1, 0.9, 3)
+        a = np.linspace(0, 1, size, dtype=np.float32)
+        grad = a[:, None] if rng.random() < 0.5 else a[None, :]
+        img = c0 + (c1 - c0) * np.broadcast_to(grad, (size, size))[..., None]
+        img = img + rng.normal(0, 0.01, img.shape)
+        return np.clip(img, 0, 1).astype(np.float32)
+
+
+class _DavisBase(BackgroundSource):
+    def __init__(self, data_root=None, sequences: list[str] | None = None, margin: int = 15, frames=None):
+        self.margin = int(margin)
+        if frames is not None:  # share another source's frame list
+            self.frames = list(frames)
+            return
+        seqs = davis_sequences(data_root)
+        if sequences is not None:
+            seqs = [s for s in seqs if s[0].name in set(sequences)]
+        self.frames = []
+        for fdir, mdir in seqs:
+            stop = UNANNOTATED_FROM.get(fdir.name)
+            for k, f in enumerate(sorted(fdir.glob("*.jpg"))):
+                m = mdir / (f.stem + ".png")
+                if stop is not None and k >= stop:
+                    break
+                if m.exists():
+                    self.frames.append((str(f), str(m)))
+        if not self.frames:
+            root = data_root if data_root is not None else default_data_root()
+            raise FileNotFoundError(f"no DAVIS frames with masks under {root}/davis2016 (JPEGImages/480p/SEQ, "
+                                    "Annotations/480p/SEQ)")  # fmt: skip
+
+    def _frame(self, rng):
+        f, m = self.frames[int(rng.integers(len(self.frames)))]
+        return _davis_frame(f, m, self.margin)
+
+
+class DavisInpainted(_DavisBase):
+    """DAVIS frames with the animal inpainted away (cv2.inpaint, Telea), random square regions."""
+
+    name = "davis-inpaint"
+
+    def __init__(self, *a, radius: int = 9, **k):
+        super().__init__(*a, **k)
+        self.radius = radius
+        self._cache: dict[int, np.ndarray] = {}
+
+    def inpainted(self, index: int) -> np.ndarray:
+        """(H, W, 3) uint8 frame ``index`` with its dilated mask inpainted."""
+        if index not in self._cache:
+            f, m = self.frames[index]
+            img, dil = _davis_frame(f, m, self.margin)
+            # inpaint at half resolution (the result is smooth anyway), then paste back at full size
+            small = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            msmall = cv2.resize(dil.astype(np.uint8), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+            fill = cv2.inpaint(small, msmall * 255, self.radius, cv2.INPAINT_TELEA)
+            fill = cv2.resize(fill, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_LINEAR)
+            out = img.copy()
+            out[dil] = fill[dil]
+            if len(self._cache) > 64:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[index] = out
+        return self._cache[index]
+
+    def sample(self, rng, size):
+        i = int(rng.integers(len(self.frames)))
+        return _random_square(self.inpainted(i), rng, size, 0.5)
+
+
+class DavisRegions(_DavisBase):
+    """Random square regions of DAVIS frames that contain no (dilated) animal pixel."""
+
+    name = "davis"
+
+    def __init__(self, *a, min_side: int = 96, tries: int = 40, **k):
+        super().__init__(*a, **k)
+        self.min_side = int(min_side)
+        self.tries = int(tries)
+        self._fallback: DavisInpainted | None = None
+
+    def free_region(self, rng, img, dil):
+        """(y, x, side) of a square free of ``dil`` or None."""
+        h, w = dil.shape
+        integ = cv2.integral(dil.astype(np.uint8))
+        for _ in range(self.tries):
+            side = int(rng.uniform(self.min_side, min(h, w)))
+            y = int(rng.integers(0, h - side + 1))
+            x = int(rng.integers(0, w - side + 1))
+            s = integ[y + side, x + side] - integ[y, x + side] - integ[y + side, x] + integ[y, x]
+            if s == 0:
+                return y, x, side
+        return None
+
+    def sample(self, rng, size):
+        for _ in range(5):
+            img, dil = self._frame(rng)
+            r = self.free_region(rng, img, dil)
+            if r is not None:
+                y, x, side = r
+                reg = img[y : y + side, x : x + side]
+                if rng.random() < 0.5:
+                    reg = reg[:, ::-1]
+                return _resize_square(np.ascontiguousarray(reg), size)
+        if self._fallback is None:
+            self._fallback = DavisInpainted(margin=self.margin, frames=self.frames)
+        return self._fallback.sample(rng, size)
+
+
+class ImageFolder(BackgroundSource):
+    """Random square regions of user images (a folder, searched recursively, or a list of files)."""
+
+    name = "images"
+
+    def __init__(self, paths):
+        if isinstance(paths, (str, Path)) and Path(paths).is_dir():
+            files = sorted(p for p in Path(paths).rglob("*") if p.suffix.lower() in IMAGE_EXTS)
+        elif isinstance(paths, (str, Path)):
+            files = [Path(paths)]
+        else:
+            files = [Path(p) for p in paths]
+        if not files:
+            raise FileNotFoundError(f"no images ({', '.join(IMAGE_EXTS)}) in {paths}")
+        self.files = files
+        self._cache: dict[int, np.ndarray] = {}
+
+    def sample(self, rng, size):
+        i = int(rng.integers(len(self.files)))
+        if i not in self._cache:
+            self._cache[i] = read_rgb(self.files[i])
+        return _random_square(self._cache[i], rng, size)
+
+
+class Mixed(BackgroundSource):
+    """Each draw picks one of several sources with the given probabilities."""
+
+    name = "mixed"
+
+    def __init__(self, sources: list[BackgroundSource], probs: list[float] | None = None):
+        self.sources = sources
+        p = np.ones(len(sources)) if probs is None else np.asarray(probs, float)
+        self.probs = p / p.sum()
+
+    def sample(self, rng, size):
+        return self.sources[int(rng.choice(len(self.sources), p=self.probs))].sample(rng, size)
+
+
+BACKGROUND_KINDS = ("davis", "davis-inpaint", "mixed", "solid")
+
+
+def make_background_source(spec: str = "mixed", data_root=None) -> BackgroundSource:
+    """'davis' | 'davis-inpaint' | 'mixed' (davis 70 %, inpainted 30 %) | 'solid' | a folder/file of images."""
+    if spec == "solid":
+        return Solid()
+    if spec == "davis":
+        return DavisRegions(data_root)
+    if spec == "davis-inpaint":
+        return DavisInpainted(data_root)
+    if spec == "mixed":
+        return Mixed([DavisRegions(data_root), DavisInpainted(data_root)], [0.7, 0.3])
+    if Path(spec).exists():
+        return ImageFolder(spec)
+    raise ValueError(f"background={spec!r}: expected one of {', '.join(BACKGROUND_KINDS)} or an existing image folder")

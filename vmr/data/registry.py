@@ -1,0 +1,251 @@
+"""Asset registry: ``load_asset("ro_me/flamingo")``, ``list_assets()``.
+
+Names are ``family/asset`` (case-insensitive); a path to a file works too. Families, their
+folders under the data root, and the rotation into the project frame (+y up, head toward +z):
+
+    family       folder                         loader             category     to project frame
+    ro_me/       ro_me_animals/<name>.json      three.js JSON v2   bird/quad.   identity (authored +y up, head +z)
+    glb/         threejs_glb/<Name>.glb         glTF morph         bird/quad.   identity (same artwork as ro_me)
+    quaternius/  quaternius_animals/<Name>.glb  glTF skin+clips    quadruped    identity (Blender export, head +z)
+    cow          cow_mesh/cow.obj               trimesh, UV tex    quadruped    180 deg about y (Spot looks toward -z)
+    bunny        stanford_bunny_35947.ply       trimesh            other        +90 deg about y (nose toward -x)
+    procedural/  (none: built in code)          procedural         bird         built in the project frame
+
+Raw units are kept (ro_me: ~10-300 units, Quaternius: ~5 units, cow: ~2, bunny: ~0.15);
+call :func:`vmr.data.assets.normalize` for a unit-radius, centred copy.
+
+Data root: the ``data_root`` argument, else the ``VMR_DATA`` environment variable, else
+``../shared/data`` next to the repository.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from vmr.data.assets import reorient, rotation_matrix
+from vmr.data.types import AnimatedMesh
+
+RO_ME_BIRDS = ("eagle", "hummingbird", "owl", "raven", "vulture")
+RO_ME_QUADRUPEDS = (
+    "horse",
+    "cow",
+    "deer",
+    "wolf",
+    "fox",
+    "retreiver",
+    "bearBlack",
+    "panther",
+    "mountainlion",
+    "rabbit",
+    "raccoon",
+    "chowchow",
+)
+RO_ME_OWN = {
+    "flamingo": ("bird", "ro_me_flamingo"),
+    "goat": ("quadruped", "ro_me_goat"),
+    "elk": ("quadruped", "ro_me_elk"),
+}
+GLB = {"Flamingo": ("bird", "glb_flamingo", "linear"), "Horse": ("quadruped", "glb_horse", "srgb")}
+QUATERNIUS = ("Cow", "Deer", "Fox", "Horse", "Wolf")
+PROCEDURAL = ("bird",)
+
+#: Rotation into the project frame, per family (None = identity). See the module docstring.
+FAMILY_ROTATION = {
+    "ro_me": None,
+    "glb": None,
+    "quaternius": None,
+    "cow": rotation_matrix("y", 180.0),
+    "bunny": rotation_matrix("y", 90.0),
+}
+
+_REPO = Path(__file__).resolve().parents[2]
+
+
+def resolve_data_root(data_root: str | Path | None = None, must_exist: bool = True) -> Path:
+    """Resolve the data root: argument, else $VMR_DATA, else <repo>/../shared/data.
+
+    Raises FileNotFoundError (naming every place tried) when ``must_exist`` and it is absent.
+    """
+    tried = []
+    if data_root is not None:
+        cands = [Path(data_root)]
+    elif os.environ.get("VMR_DATA"):
+        cands = [Path(os.environ["VMR_DATA"])]
+    else:
+        cands = [_REPO.parent / "shared" / "data"]
+    for c in cands:
+        tried.append(str(c))
+        if c.is_dir():
+            return c
+    if must_exist:
+        raise FileNotFoundError(
+            f"asset data root not found (tried {tried}); pass data_root=..., set VMR_DATA, or put the "
+            f"data at {_REPO.parent / 'shared' / 'data'}. Built-in assets that need no files: "
+            f"{['procedural/' + p for p in PROCEDURAL]}"
+        )
+    return cands[0]
+
+
+def _catalogue() -> dict[str, dict]:
+    """Canonical name -> {path (relative to root), loader, category, topology, family, ...}."""
+    cat: dict[str, dict] = {}
+    for n in RO_ME_BIRDS + RO_ME_QUADRUPEDS + tuple(RO_ME_OWN):
+        if n in RO_ME_OWN:
+            c, topo = RO_ME_OWN[n]
+        else:
+            c, topo = ("bird", "ro_me_bird") if n in RO_ME_BIRDS else ("quadruped", "ro_me_quadruped")
+        cat[f"ro_me/{n}"] = dict(
+            path=f"ro_me_animals/{n}.json", loader="threejs", category=c, topology=topo, family="ro_me", stem=n
+        )
+    for n, (c, topo, cs) in GLB.items():
+        cat[f"glb/{n}"] = dict(
+            path=f"threejs_glb/{n}.glb",
+            loader="morph",
+            category=c,
+            topology=topo,
+            family="glb",
+            stem=n,
+            color0_space=cs,
+        )
+    for n in QUATERNIUS:
+        cat[f"quaternius/{n}"] = dict(
+            path=f"quaternius_animals/{n}.glb",
+            loader="skin",
+            category="quadruped",
+            topology=f"quaternius_{n.lower()}",
+            family="quaternius",
+            stem=n,
+        )
+    cat["cow"] = dict(
+        path="cow_mesh/cow.obj", loader="static", category="quadruped", topology="spot_cow", family="cow", stem="cow"
+    )
+    cat["bunny"] = dict(
+        path="stanford_bunny_35947.ply",
+        loader="static",
+        category="other",
+        topology="stanford_bunny",
+        family="bunny",
+        stem="bunny",
+    )
+    for n in PROCEDURAL:
+        cat[f"procedural/{n}"] = dict(
+            path=None, loader="procedural", category=n, topology=f"procedural_{n}", family="procedural", stem=n
+        )
+    return cat
+
+
+def list_assets(data_root: str | Path | None = None, available_only: bool = True) -> list[str]:
+    """Names ``load_asset`` accepts.
+
+    Args:
+        data_root: data folder (default as :func:`resolve_data_root`).
+        available_only: list only assets whose files exist (procedural ones always exist).
+    """
+    cat = _catalogue()
+    if not available_only:
+        return list(cat)
+    root = resolve_data_root(data_root, must_exist=False)
+    return [k for k, e in cat.items() if e["path"] is None or (root / e["path"]).is_file()]
+
+
+def _lookup(name: str) -> tuple[str, dict, str | None]:
+    """(canonical name, entry, clip suffix) for 'family/asset[/clip]' (case-insensitive)."""
+    cat = _catalogue()
+    low = {k.lower(): k for k in cat}
+    key = name.strip().lower()
+    if key in low:
+        return low[key], cat[low[key]], None
+    head, _, tail = key.rpartition("/")
+    if head in low and cat[low[head]]["loader"] in ("skin",):
+        return low[head], cat[low[head]], tail
+    aliases = {k.split("/")[-1].lower(): k for k in cat}  # bare "flamingo" -> first family with it
+    if key in aliases:
+        return aliases[key], cat[aliases[key]], None
+    raise KeyError(f"unknown asset {name!r}; known: {sorted(cat)} (or pass a file path)")
+
+
+def load_asset(name_or_path: str | Path, data_root: str | Path | None = None, **kwargs) -> AnimatedMesh:
+    """Load an asset by registry name or file path, in the project frame (+y up, head +z).
+
+    Args:
+        name_or_path: e.g. "ro_me/flamingo", "glb/Horse", "quaternius/Fox", "quaternius/Fox/Gallop",
+            "cow", "bunny", "procedural/bird"; or a path to a .json / .glb / .obj / .ply file.
+        data_root: data folder (default: $VMR_DATA, else ../shared/data next to the repo).
+        **kwargs: passed to the loader: ``clip`` (quaternius, default "Walk"), ``animation`` (glb),
+            ``seed`` / ``num_frames`` (procedural).
+
+    Returns:
+        AnimatedMesh in raw units; ``meta["asset"]`` is the canonical name.
+
+    Raises:
+        KeyError: unknown name (the message lists the known ones).
+        FileNotFoundError: data root or asset file missing (the message says where it looked).
+    """
+    p = Path(str(name_or_path))
+    if p.suffix.lower() in (".json", ".glb", ".gltf", ".obj", ".ply", ".stl", ".off") and p.is_file():
+        return _load_path(p, **kwargs)
+    canon, e, clip = _lookup(str(name_or_path))
+    if e["loader"] == "procedural":
+        from vmr.data import procedural
+
+        mesh = procedural.procedural_bird(**kwargs)
+        mesh.meta["asset"] = canon
+        return mesh
+    root = resolve_data_root(data_root)
+    path = root / e["path"]
+    if not path.is_file():
+        raise FileNotFoundError(f"asset {canon!r} expects {path}, which does not exist (data root {root})")
+    common = dict(name=e["stem"], category=e["category"], topology=e["topology"])
+    if e["loader"] == "threejs":
+        from vmr.data.threejs import load_threejs_json
+
+        mesh = load_threejs_json(path, **common)
+    elif e["loader"] == "morph":
+        from vmr.data.gltf import load_gltf_morph
+
+        mesh = load_gltf_morph(path, color0_space=e["color0_space"], **common, **kwargs)
+    elif e["loader"] == "skin":
+        from vmr.data.gltf import load_gltf_skinned
+
+        if clip is not None:
+            kwargs.setdefault("clip", clip)
+        mesh = load_gltf_skinned(path, **common, **kwargs)
+    else:
+        from vmr.data.static import load_static
+
+        mesh = load_static(path, **common)
+    mesh = reorient(mesh, FAMILY_ROTATION.get(e["family"]), note=f"{e['family']} -> +y up, head +z")
+    mesh.meta["asset"] = canon
+    mesh.meta["family"] = e["family"]
+    return mesh
+
+
+def _load_path(p: Path, **kwargs) -> AnimatedMesh:
+    """A file outside the catalogue: pick the loader by extension (orientation left as is)."""
+    suf = p.suffix.lower()
+    if suf == ".json":
+        from vmr.data.threejs import load_threejs_json
+
+        return load_threejs_json(p)
+    if suf in (".glb", ".gltf"):
+        import pygltflib
+
+        from vmr.data import gltf
+
+        g = pygltflib.GLTF2().load(str(p))
+        if g.skins and g.animations:
+            return gltf.load_gltf_skinned(p, **kwargs)
+        has_targets = any(pr.targets for m in g.meshes for pr in m.primitives)
+        if has_targets and g.animations:
+            return gltf.load_gltf_morph(p, **kwargs)
+    from vmr.data.static import load_static
+
+    return load_static(p)
+
+
+def rest_bounds(mesh: AnimatedMesh) -> np.ndarray:
+    """(2, 3) min / max of the rest shape (a convenience for framing cameras)."""
+    return np.stack([mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)])

@@ -1,0 +1,177 @@
+"""Realistic sample renderer: Mitsuba 3's path tracer, composited over a background via alpha.
+
+The mesh carries its colours as the Mitsuba mesh attribute ``vertex_color`` (face colours are
+turned into per-corner vertex colours on an unshared copy of the mesh, which also gives the
+flat look of low-poly assets), read by a two-sided diffuse BSDF through a ``mesh_attribute``
+texture. Light: a constant environment (``Light.ambient``) plus a directional light
+(``Light.diffuse``); hidden emitters, box pixel filter, ``hdrfilm`` in RGBA so the alpha channel
+is the (anti-aliased) coverage.
+
+Camera conversion (tested: Mitsuba alpha vs the z-buffer mask, IoU > 0.95). The project's
+camera is OpenCV: X_cam = R X_world + t with x right, y down, z forward. Mitsuba's perspective
+sensor looks along +z of its ``to_world`` with +y up and +x to the LEFT of the image
+(``look_at`` builds columns (left, up, dir, origin)). So::
+
+    to_world = [[R^T diag(-1, -1, 1), -R^T t], [0, 0, 0, 1]]
+
+and the intrinsics become ``fov`` along x = 2 atan(W / (2 fx)) (fx = fy required) with
+``principal_point_offset_x/y`` = minus the principal point's offset from the image centre in units
+of the image width / height (Mitsuba's pixel centres are at c + 0.5, ours at c, so our
+centred cx = (W - 1) / 2 is Mitsuba's W / 2).
+
+Colours: inputs are display sRGB; reflectances are converted to linear, and the linear
+render is composited over the (linearised) background and encoded back to sRGB.
+
+Variants: "scalar_rgb" (default; multi-threaded, no JIT warm-up) or "llvm_ad_rgb". Dr.Jit's
+LLVM variants need ``DRJIT_LIBLLVM_PATH`` (e.g. ``/usr/lib/x86_64-linux-gnu/libLLVM-19.so``)
+set before mitsuba is first imported; this module sets that default when the file exists
+and the variable is unset.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from vmr.data.render_fast import Light, composite, zbuffer_view
+
+DEFAULT_VARIANT = "scalar_rgb"
+DEFAULT_SPP = 32
+_LLVM_DEFAULT = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
+
+
+def srgb_to_linear(c):
+    c = np.clip(np.asarray(c, np.float32), 0, 1)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(c):
+    c = np.clip(np.asarray(c, np.float32), 0, 1)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055).astype(np.float32)
+
+
+def _mitsuba(variant: str):
+    if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(_LLVM_DEFAULT):
+        os.environ["DRJIT_LIBLLVM_PATH"] = _LLVM_DEFAULT
+    try:
+        import mitsuba as mi
+    except ImportError as e:  # pragma: no cover - depends on the install
+        raise ImportError("render_mitsuba needs mitsuba: pip install 'vmr[drjit]' (mitsuba==3.9.*)") from e
+    if variant not in mi.variants():
+        raise ValueError(f"mitsuba variant {variant!r} is not available; available: {', '.join(mi.variants())}")
+    if mi.variant() != variant:
+        mi.set_variant(variant)
+    return mi
+
+
+def sensor_to_world(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(4, 4) Mitsuba sensor to_world of an OpenCV camera with world -> camera R (3, 3), t (3,)."""
+    R = np.asarray(R, np.float64)
+    t = np.asarray(t, np.float64).reshape(3)
+    m = np.eye(4)
+    m[:3, :3] = R.T @ np.diag([-1.0, -1.0, 1.0])
+    m[:3, 3] = -R.T @ t
+    return m
+
+
+def sensor_dict(K, R, t, size, spp: int, seed: int = 0) -> dict:
+    """Mitsuba perspective sensor (dict) matching the OpenCV camera K, R, t for an (H, W) image."""
+    h, w = (size, size) if np.isscalar(size) else (int(size[0]), int(size[1]))
+    K = np.asarray(K, np.float64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if abs(fx - fy) > 1e-6 * max(abs(fx), 1.0) or abs(K[0, 1]) > 1e-9:
+        raise ValueError(f"render_mitsuba needs square pixels without skew (fx == fy, K[0,1] == 0); got K={K.tolist()}")
+    return {
+        "type": "perspective",
+        "fov": math.degrees(2 * math.atan(w / (2 * fx))),
+        "fov_axis": "x",
+        "principal_point_offset_x": (w / 2 - cx - 0.5) / w,
+        "principal_point_offset_y": (h / 2 - cy - 0.5) / h,
+        "near_clip": 0.01,
+        "far_clip": 1000.0,
+        "to_world": _mi_transform(sensor_to_world(R, t)),
+        "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "rgba", "rfilter": {"type": "box"}},
+        "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed)},
+    }
+
+
+def _mi_transform(m):
+    import mitsuba as mi
+
+    return mi.ScalarTransform4f(m.tolist())
+
+
+def _mesh(mi, vertices, faces, colors):
+    kind, col = colors
+    v = np.asarray(vertices, np.float32)
+    f = np.asarray(faces, np.int64)
+    col = srgb_to_linear(col)
+    if kind == "face":  # unshare: each corner gets its face's colour, faces get flat normals
+        v = v[f].reshape(-1, 3)
+        vc = np.repeat(col, 3, axis=0)
+        f = np.arange(len(v)).reshape(-1, 3)
+        normals = False
+    else:
+        vc = col
+        normals = True
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(
+        {"type": "twosided",
+         "bsdf": {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}}}
+    )
+    mesh = mi.Mesh("animal", len(v), len(f), props=props, has_vertex_normals=normals)
+    params = mi.traverse(mesh)
+    float_t, uint_t = type(params["vertex_positions"]), type(params["faces"])
+    params["vertex_positions"] = float_t(v.ravel())
+    params["faces"] = uint_t(f.astype(np.uint32).ravel())
+    params.update()
+    mesh.add_attribute("vertex_color", 3, float_t(vc.astype(np.float32).ravel()))
+    if normals:
+        mesh.recompute_vertex_normals()
+    return mesh
+
+
+def render_mitsuba(vertices, faces, colors, K, R, t, size: int, light: Light | None = None,
+                   background: np.ndarray | None = None, spp: int = DEFAULT_SPP, seed: int = 0,
+                   variant: str = DEFAULT_VARIANT, max_depth: int = 4, with_mask: bool = True,
+                   renderer: str = "auto") -> dict:  # fmt: skip
+    """Path-trace one view of a mesh and composite it over ``background``.
+
+    Args:
+        vertices (V, 3), faces (F, 3): mesh in world space; colors: ("vertex", (V, 3)) or
+            ("face", (F, 3)) display-sRGB, see :func:`vmr.data.render_fast.surface_colors`.
+        K, R, t: OpenCV camera of the S x S image; size: S.
+        light: ambient (environment radiance) + directional light strength and direction.
+        background: (S, S, 3) sRGB in [0, 1] or None (black).
+        spp: samples per pixel; seed: the sampler's seed (deterministic renders).
+
+    Returns:
+        dict with rgb (S, S, 3) float32 sRGB in [0, 1] (Mitsuba's), alpha (S, S) float32 (Mitsuba's
+        coverage), and, when ``with_mask``, mask (S, S) bool and depth (S, S) from the exact
+        z-buffer of the same mesh (the stored ground truth).
+    """
+    mi = _mitsuba(variant)
+    hw = (int(size), int(size))
+    light = light if light is not None else Light()
+    d = np.asarray(light.direction, np.float64)
+    d = d / max(np.linalg.norm(d), 1e-12)
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": True},
+        "sensor": sensor_dict(K, R, t, hw, spp, seed),
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": float(light.ambient)}},
+        "sun": {"type": "directional", "direction": (-d).tolist(),
+                "irradiance": {"type": "rgb", "value": float(light.diffuse) * math.pi}},
+        "animal": _mesh(mi, vertices, faces, colors),
+    })  # fmt: skip
+    img = np.array(mi.render(scene, seed=int(seed)), dtype=np.float32).reshape(hw[0], hw[1], 4)
+    alpha = np.clip(img[..., 3], 0.0, 1.0)
+    rgb_lin = np.clip(img[..., :3], 0.0, None)  # premultiplied by coverage (missed rays are 0)
+    bg_lin = None if background is None else srgb_to_linear(background)
+    out = {"rgb": linear_to_srgb(composite(rgb_lin, alpha, bg_lin)), "alpha": alpha}
+    if with_mask:
+        depth, index = zbuffer_view(vertices, faces, K, R, t, hw, renderer)
+        out.update(mask=index >= 0, depth=depth, face_index=index)
+    return out
