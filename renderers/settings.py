@@ -48,7 +48,7 @@ class RasterSettings:
         rgb_mode: "softmax" | "hard".
         texture_type: "surface" (B, F, R*R, 3) | "vertex" (B, F, 3, 3).
         chunk_mb: working memory one chunk of pixel-face pairs may use in the torch backend,
-            in MiB (256). Bounds the memory of forward and backward alike.
+            in MiB (512). Bounds the memory of forward and backward alike.
         max_memory_mb: the largest per-pixel state (output image, accumulators and their
             gradients) a call may need, in MiB (8192); a larger request raises ``ValueError``
             before anything is allocated.
@@ -67,7 +67,7 @@ class RasterSettings:
     alpha_mode: str = "prod"
     rgb_mode: str = "softmax"
     texture_type: str = "surface"
-    chunk_mb: float = 256.0
+    chunk_mb: float = 512.0
     max_memory_mb: float = 8192.0
     _hw: tuple[int, int] = field(init=False, repr=False, compare=False, default=(0, 0))
 

@@ -37,8 +37,8 @@ def _mode_id(m):
 
 
 def scene(b=2, f=7, r=3, texture_type="surface", dtype=torch.float64, seed=0, spread=0.8):
-    """Random faces of mixed winding and size over the image, one behind the camera,
-    one partly nearer than ``near`` (depths 0.6..4)."""
+    """Random faces of mixed winding and size over the image (depths 0.6..4, so some pixels are nearer
+    than ``near``), one face behind the camera, one shrunk to a point, one sliver."""
     g = torch.Generator().manual_seed(seed)
     centre = (torch.rand(b, f, 1, 2, generator=g, dtype=torch.float64) * 2 - 1) * spread
     size = 0.15 + 0.5 * torch.rand(b, f, 1, 1, generator=g, dtype=torch.float64)
@@ -46,6 +46,9 @@ def scene(b=2, f=7, r=3, texture_type="surface", dtype=torch.float64, seed=0, sp
     z = 0.6 + 3.4 * torch.rand(b, f, 3, 1, generator=g, dtype=torch.float64)
     fv = torch.cat([xy, z], dim=-1)
     fv[0, 0, 1, 2] = -0.5  # a corner behind the camera: the face is skipped everywhere
+    if b > 1 and f > 2:
+        fv[1, 1, 1:] = fv[1, 1, 0]  # a face shrunk to a point (zero area, zero-length edges)
+        fv[1, 2, 2, :2] = 0.5 * (fv[1, 2, 0, :2] + fv[1, 2, 1, :2]) + 1e-3  # a sliver
     t = r * r if texture_type == "surface" else 3
     tex = torch.rand(b, f, t, 3, generator=g, dtype=torch.float64)
     return fv.to(dtype), tex.to(dtype)
@@ -117,6 +120,9 @@ def settings_for(mode, **kw):
 
 
 def _close(a, b, atol, rtol, what):
+    """max |a - b| <= atol + rtol max |b|; both finite."""
+    for x, who in ((a, "got"), (b, "reference")):
+        assert bool(torch.isfinite(x).all()), f"{what}: {int((~torch.isfinite(x)).sum())} {who} values not finite"
     scale = b.abs().max().item() if b.numel() else 0.0
     err = (a - b).abs().max().item() if b.numel() else 0.0
     assert err <= atol + rtol * scale, f"{what}: max |diff| {err:.3e} (scale {scale:.3e})"
@@ -135,22 +141,37 @@ def test_float64_matches_torch_and_dense(mode):
         _close(got[2], ref[2], 1e-10, 1e-9, f"d/d textures vs {name}")
 
 
-@pytest.mark.parametrize("gamma", [1e-2, 1e-4])
-@pytest.mark.parametrize("mode", [m for m in MODES if not m[4] and m[1] != "hard"], ids=_mode_id)
-def test_float32_matches_float64(mode, gamma):
-    s = settings_for(mode, gamma=gamma, image_size=(16, 16))
+def _rel(a, b, floor=1e-2):
+    """Relative error of a w.r.t. b in norm, with an absolute floor per element: where b is tiny
+    (e.g. softmax gradients of a lone face against a background of weight exp(-98)) both are rounding
+    noise of c_f - I, of about one float32 ulp in a."""
+    assert bool(torch.isfinite(a).all()) and bool(torch.isfinite(b).all())
+    return ((a.double() - b).norm() / (b.norm() + floor * b.numel() ** 0.5)).item()
+
+
+@pytest.mark.parametrize("mode", MODES, ids=_mode_id)
+def test_float32_matches_float64(mode):
+    s = settings_for(mode, gamma=1e-2, image_size=(16, 16))
     fv, tex = scene(texture_type=mode[3], seed=3, f=9)
     up = torch.randn(2, 4, 16, 16, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
     ref = render_and_grads(fv, tex, s, "torch", up)
     got = render_and_grads(fv.float(), tex.float(), s, "warp", up.float())
-    assert got[0].dtype == torch.float32
+    assert got[0].dtype == torch.float32 and got[1].dtype == torch.float32
+    # a texel choice or an inside test may flip on a few pixels in float32
     diff = (got[0].double() - ref[0]).abs()
-    # the softmax multiplies depth rounding by 1/gamma (spec, "Precision"); texel choice may flip on a few pixels
-    tol = 1e-5 if gamma >= 1e-2 else 2e-3
-    assert (diff > tol).double().mean() <= 0.02, f"{int((diff > tol).sum())} pixels off by more than {tol}"
-    if gamma >= 1e-2 and mode[3] == "vertex":  # gradients: smooth enough to compare in float32
-        _close(got[1].double(), ref[1], 1e-3, 2e-3, "d/d face_vertices")
-        _close(got[2].double(), ref[2], 1e-4, 1e-3, "d/d textures")
+    assert (diff > 1e-5).double().mean() <= 0.01, f"{int((diff > 1e-5).sum())} values off by more than 1e-5"
+    assert _rel(got[1], ref[1]) < 1e-3 and _rel(got[2], ref[2]) < 1e-3, (_rel(got[1], ref[1]), _rel(got[2], ref[2]))
+
+
+@pytest.mark.parametrize("mode", [m for m in MODES if m[2] == "softmax" and m[1] != "hard" and not m[4]], ids=_mode_id)
+def test_float32_small_gamma_forward(mode):
+    """At gamma = 1e-4 the softmax multiplies depth rounding by 1e4 (spec, "Precision")."""
+    s = settings_for(mode, gamma=1e-4, image_size=(16, 16))
+    fv, tex = scene(texture_type=mode[3], seed=4, f=9)
+    ref = renderers.rasterize(fv, tex, s, renderer="torch")
+    got = renderers.rasterize(fv.float(), tex.float(), s, renderer="warp")
+    diff = (got.double() - ref).abs()
+    assert (diff > 2e-3).double().mean() <= 0.02, f"{int((diff > 2e-3).sum())} values off by more than 2e-3"
 
 
 @pytest.mark.parametrize(
@@ -185,7 +206,9 @@ def test_crowded_tile_is_exact():
     """600 faces piled into one 8x8 tile: nothing overflows, the result is exact."""
     g = torch.Generator().manual_seed(7)
     n = 600
-    centre = torch.tensor([-0.9, 0.9], dtype=torch.float64) + 0.1 * torch.rand(1, n, 1, 2, generator=g, dtype=torch.float64)
+    centre = torch.tensor([-0.9, 0.9], dtype=torch.float64) + 0.1 * torch.rand(
+        1, n, 1, 2, generator=g, dtype=torch.float64
+    )
     xy = centre + 0.05 * (torch.rand(1, n, 3, 2, generator=g, dtype=torch.float64) * 2 - 1)
     z = 1.5 + torch.rand(1, n, 3, 1, generator=g, dtype=torch.float64)
     fv = torch.cat([xy, z], -1)

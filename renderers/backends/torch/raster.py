@@ -26,8 +26,8 @@ from ...settings import RasterSettings
 from . import terms as T
 
 # Bytes one pixel-face pair costs, per byte of the dtype, with autograd's saved tensors
-# (measured on the sphere1280 case: about 150 live values per pair in the accumulation pass).
-VALUES_PER_PAIR = 160
+# (measured on the sphere1280 case: about 750 bytes of peak RSS per float32 pair).
+VALUES_PER_PAIR = 190
 
 
 @dataclass

@@ -27,6 +27,8 @@ _THREADS_ENV = "VMR_WARP_THREADS"
 # Below this many pixel-face candidates a CPU call runs in one launch: splitting costs more than it saves.
 _MIN_SPLIT_WORK = 20_000
 
+TILE_SIZE = binning.TILE_SIZE
+
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
 _loaded: set = set()
@@ -51,6 +53,8 @@ def _executor(n: int) -> ThreadPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None or _pool._max_workers < n:
+            if _pool is not None:
+                _pool.shutdown(wait=False)
             _pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="vmr-warp")
         return _pool
 
@@ -150,6 +154,24 @@ def _face_bounds(ranges: torch.Tensor, device: torch.device) -> list:
     return list(zip(cuts[:-1], cuts[1:]))
 
 
+# The kernels index flat arrays with 32-bit ints.
+_INT32_LIMIT = 2**31 - 1
+
+
+def _check_int32(*sizes: int) -> None:
+    if max(sizes) > _INT32_LIMIT:
+        raise ValueError(
+            f"the warp backend indexes with 32-bit ints; an array of {max(sizes)} elements is too large: "
+            "render fewer or smaller images, or fewer faces per call"
+        )
+
+
+def _boxes(fv: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
+    """(B * F, 4) grown boxes (xlo, xhi, ylo, yhi) in fv's dtype, as ``binning.in_grown_box`` computes them."""
+    xlo, xhi, ylo, yhi, _ = binning.face_boxes(fv, settings)
+    return torch.stack((xlo, xhi, ylo, yhi), dim=-1).reshape(-1, 4).contiguous()
+
+
 def _modes(settings: RasterSettings) -> tuple[int, int, int, int, int]:
     return (
         K.DIST_CODES[settings.dist_mode],
@@ -173,7 +195,8 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     h, w = settings.height, settings.width
     dev, dt = fv.device, fv.dtype
     kern = K.kernels(_scalar(dt))
-    bins = binning.tile_bins(fv, settings)
+    _check_int32(b * 4 * h * w, fv.numel(), tex.numel() if tex is not None else 0)
+    bins = binning.tile_bins(fv, settings, tile_size=TILE_SIZE)
     n_pix = b * h * w
     rgba = torch.empty((b, 4, h, w), dtype=dt, device=dev)
     acc, shift, den, depth = (torch.empty(n_pix, dtype=dt, device=dev) for _ in range(4))
@@ -183,12 +206,12 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     dist, alpha, rgb, tmode, ds = _modes(settings)
     if rgb_mode is not None:
         rgb = K.RGB_CODES[rgb_mode]
-    arrays = [_wp(fv), _wp(tex_in), _wp(bins.offsets), _wp(bins.faces)]
+    arrays = [_wp(fv), _wp(_boxes(fv, settings)), _wp(tex_in), _wp(bins.offsets), _wp(bins.faces)]
     outputs = [_wp(rgba), _wp(acc), _wp(shift), _wp(den), _wp(winner), _wp(depth)]
     s = settings
     scalars = [
         f, h, w, s.scale, bins.tiles_x, bins.tiles_y, bins.tile_size, texels, _texel_side(texels, s),
-        s.sigma, s.gamma, s.threshold, s.sqrt_threshold, s.near, s.far, s.far - s.near, s.bg_eps,
+        s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near, s.bg_eps,
         kern["vec3"](*s.background), dist, alpha, rgb, tmode, ds, int(tex is not None),
     ]  # fmt: skip
     _Launcher(dev)(kern["forward"], _pixel_bounds(bins, b, s, dev), lambda lo: arrays + scalars + [lo] + outputs)
@@ -208,10 +231,10 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor)
     texels = tex.shape[2]
     s = settings
     dist, alpha, rgb, tmode, ds = _modes(s)
-    head = [_wp(fv), _wp(tex), _wp(ranges)]
+    head = [_wp(fv), _wp(_boxes(fv, s)), _wp(tex), _wp(ranges)]
     scalars = [
         f, s.height, s.width, s.scale, texels, _texel_side(texels, s),
-        s.sigma, s.gamma, s.threshold, s.sqrt_threshold, s.near, s.far, s.far - s.near,
+        s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near,
         dist, alpha, rgb, tmode, ds,
     ]  # fmt: skip
     tail = [_wp(rgba), _wp(acc), _wp(shift), _wp(den), _wp(winner), _wp(grad_rgba.contiguous())]

@@ -30,6 +30,7 @@ TEXTURE_CODES = {"surface": 0, "vertex": 1}
 
 AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2; terms.AREA_EPS)
 WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5; terms.WSUM_EPS)
+ZINV_EPS = 1e-12  # floor of sum_k w'_k / z_k, so z_p stays finite on a face shrunk to a point (terms.ZINV_EPS)
 SOFTPLUS_LINEAR = 20.0  # softplus(a) = a above this, as torch.nn.functional.softplus
 
 
@@ -129,25 +130,28 @@ def _build(T):
         return ac
 
     @wp.func
-    def pair_fwd(v0: vec3, v1: vec3, v2: vec3, px: T, py: T, grow: T, thr: T, sigma: T, dist_mode: int):
-        """Steps 1-5 for one pixel-face pair -> keep, inside01, a, w' (vec3), z_p, doubled signed area."""
+    def in_box(boxes: wp.array(dtype=T), bf: int, px: T, py: T):
+        """Step 1, the exact test of binning.in_grown_box; boxes[4 bf:4 bf + 4] = grown (xlo, xhi, ylo, yhi)."""
+        o = 4 * bf
+        return px >= boxes[o] and px <= boxes[o + 1] and py >= boxes[o + 2] and py <= boxes[o + 3]
+
+    @wp.func
+    def pair_fwd(v0: vec3, v1: vec3, v2: vec3, px: T, py: T, thr: T, sigma: T, dist_mode: int):
+        """Steps 2-5 for a pixel-face pair inside the grown box -> keep, inside01, a, w' (vec3), z_p,
+        doubled signed area."""
         x0 = v0[0]
         y0 = v0[1]
         x1 = v1[0]
         y1 = v1[1]
         x2 = v2[0]
         y2 = v2[1]
-        keep = int(1)
-        if px < wp.min(wp.min(x0, x1), x2) - grow or px > wp.max(wp.max(x0, x1), x2) + grow:
-            keep = 0
-        if py < wp.min(wp.min(y0, y1), y2) - grow or py > wp.max(wp.max(y0, y1), y2) + grow:
-            keep = 0
+        keep = int(1)  # noqa: UP018  (warp: int() makes a dynamic variable; a literal is a constant)
         area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
         ac = clamped_area(area)
         w0 = ((x1 - px) * (y2 - py) - (y1 - py) * (x2 - px)) / ac
         w1 = ((x2 - px) * (y0 - py) - (y2 - py) * (x0 - px)) / ac
         w2 = ((x0 - px) * (y1 - py) - (y0 - py) * (x1 - px)) / ac
-        inside01 = int(0)
+        inside01 = int(0)  # noqa: UP018
         if w0 >= zero and w0 <= one and w1 >= zero and w1 <= one and w2 >= zero and w2 <= one:
             inside01 = 1
         a = zero
@@ -176,12 +180,12 @@ def _build(T):
         wc2 = wp.clamp(w2, zero, one)
         sc = wp.max(wc0 + wc1 + wc2, T(WSUM_EPS))
         wn = vec3(wc0 / sc, wc1 / sc, wc2 / sc)
-        zp = one / (wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2])
+        zp = one / wp.max(wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2], T(ZINV_EPS))
         return keep, inside01, a, wn, zp, area
 
     @wp.func
     def reaches_rgb(keep: int, zp: T, area: T, near: T, far: T, double_sided: int):
-        ok = int(0)
+        ok = int(0)  # noqa: UP018
         if keep != 0 and zp >= near and zp <= far:
             if double_sided != 0 or area > zero:
                 ok = 1
@@ -210,9 +214,7 @@ def _build(T):
         return vec3(tex[o], tex[o + 1], tex[o + 2])
 
     @wp.func
-    def geom_bwd(
-        v0: vec3, v1: vec3, v2: vec3, px: T, py: T, sigma: T, dist_mode: int, ga: T, gzp: T, gwn_in: vec3
-    ):
+    def geom_bwd(v0: vec3, v1: vec3, v2: vec3, px: T, py: T, sigma: T, dist_mode: int, ga: T, gzp: T, gwn_in: vec3):
         """Adjoint of pair_fwd's a, z_p and w': dLoss/d(corner k) as three vec3 (x, y, z)."""
         x0 = v0[0]
         y0 = v0[1]
@@ -233,13 +235,15 @@ def _build(T):
         s = wc[0] + wc[1] + wc[2]
         sc = wp.max(s, T(WSUM_EPS))
         wn = wc / sc
-        # depth: zp = 1 / q, q = sum wn_k / z_k
+        # depth: zp = 1 / max(q, ZINV_EPS), q = sum wn_k / z_k
+        gwn = gwn_in
         q = wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2]
-        gq = -gzp / (q * q)
-        gwn = gwn_in + vec3(gq / v0[2], gq / v1[2], gq / v2[2])
-        g0[2] = -gq * wn[0] / (v0[2] * v0[2])
-        g1[2] = -gq * wn[1] / (v1[2] * v1[2])
-        g2[2] = -gq * wn[2] / (v2[2] * v2[2])
+        if gzp != zero and q >= T(ZINV_EPS):  # no gradient through the floor of q
+            gq = -gzp / (q * q)
+            gwn = gwn_in + vec3(gq / v0[2], gq / v1[2], gq / v2[2])
+            g0[2] = -gq * wn[0] / (v0[2] * v0[2])
+            g1[2] = -gq * wn[1] / (v1[2] * v1[2])
+            g2[2] = -gq * wn[2] / (v2[2] * v2[2])
         # normalisation and clipping of w
         gsc = zero
         if s >= T(WSUM_EPS):
@@ -298,7 +302,7 @@ def _build(T):
         elif dist_mode == 1:
             m = wp.min(wp.min(w[0], w[1]), w[2])
             gm = (ga / sigma) * T(2.0) * wp.sign(m) * m
-            ties = int(0)
+            ties = int(0)  # noqa: UP018
             for k in range(3):
                 if w[k] == m:
                     ties += 1
@@ -338,6 +342,7 @@ def _build(T):
     @wp.kernel(enable_backward=False)
     def forward(
         fv: wp.array(dtype=T),
+        boxes: wp.array(dtype=T),
         tex: wp.array(dtype=T),
         offsets: wp.array(dtype=wp.int32),
         tile_faces: wp.array(dtype=wp.int32),
@@ -353,7 +358,6 @@ def _build(T):
         sigma: T,
         gamma: T,
         thr: T,
-        grow: T,
         near: T,
         far: T,
         far_minus_near: T,
@@ -386,18 +390,21 @@ def _build(T):
         py = T(height - 1 - 2 * r) / T(scale)
         # pass 1: alpha, softmax shift, hard winner
         acc = zero  # L (prod) or sum of D (sum)
-        hit = int(0)  # any face kept (prod with hard coverage) / any D > 0.5 (hard alpha)
+        # any face kept (prod with hard coverage) / any D > 0.5 (hard alpha)
+        hit = int(0)  # noqa: UP018
         shift = bg_eps
         best_z = zero
-        best_f = int(-1)
+        best_f = int(-1)  # noqa: UP018
         best_wn = vec3(zero, zero, zero)
         for e in range(start, end):
             f = int(tile_faces[e])
+            if not in_box(boxes, b * n_faces + f, px, py):
+                continue
             base = (b * n_faces + f) * 9
             v0 = load_corner(fv, base, 0)
             v1 = load_corner(fv, base, 1)
             v2 = load_corner(fv, base, 2)
-            keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, grow, thr, sigma, dist_mode)
+            keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode)
             if keep == 0:
                 continue
             d = one
@@ -440,11 +447,13 @@ def _build(T):
             den = e_bg
             for e in range(start, end):
                 f = int(tile_faces[e])
+                if not in_box(boxes, b * n_faces + f, px, py):
+                    continue
                 base = (b * n_faces + f) * 9
                 v0 = load_corner(fv, base, 0)
                 v1 = load_corner(fv, base, 1)
                 v2 = load_corner(fv, base, 2)
-                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, grow, thr, sigma, dist_mode)
+                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode)
                 if reaches_rgb(keep, zp, area, near, far, double_sided) == 0:
                     continue
                 d = one
@@ -474,6 +483,7 @@ def _build(T):
     @wp.kernel(enable_backward=False)
     def backward(
         fv: wp.array(dtype=T),
+        boxes: wp.array(dtype=T),
         tex: wp.array(dtype=T),
         ranges: wp.array(dtype=wp.int32),
         n_faces: int,
@@ -485,7 +495,6 @@ def _build(T):
         sigma: T,
         gamma: T,
         thr: T,
-        grow: T,
         near: T,
         far: T,
         far_minus_near: T,
@@ -524,7 +533,9 @@ def _build(T):
             py = T(height - 1 - 2 * r) / T(scale)
             for c in range(c0, c1 + 1):
                 px = T(2 * c + 1 - width) / T(scale)
-                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, grow, thr, sigma, dist_mode)
+                if not in_box(boxes, bf, px, py):
+                    continue
+                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode)
                 if keep == 0:
                     continue
                 rem = r * width + c
