@@ -18,11 +18,13 @@ def _loader():
     if "drjit" not in sys.modules:
         _llvm.configure_llvm_path()
     result = _llvm.probe()
-    if not result.ok:
+    if not result.ok and not result.cuda:
         raise RuntimeError(f"drjit unavailable: {result.message}")
     from .renderer import DrJitRenderer
 
-    return DrJitRenderer(llvm_version=result.llvm_version)
+    # Without a working LLVM the CUDA backend alone still serves CUDA tensors.
+    devices = ("cpu", "cuda") if result.ok else ("cuda",)
+    return DrJitRenderer(llvm_version=result.llvm_version, devices=devices)
 
 
 register("drjit", _loader, install_hint=INSTALL_HINT)

@@ -247,77 +247,94 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
     return tuple(dr.gather(t.Float, tex, base + ch) for ch in range(3))
 
 
-def scatter_sum(t: Types, value, index, n: int, active=True):
-    out = dr.zeros(t.Float, n)
-    dr.scatter_add(out, value, index, active, mode=SCATTER_MODE)
+def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
+    """``count`` evaluated per-pixel arrays filled with ``value``. Allocating (evaluating) every
+    scatter target *before* the scatters lets Dr.Jit fuse all scatters of one pass into one
+    kernel; a target created between scatters would flush the queue and split it."""
+    kind = kind or t.Float
+    out = [dr.full(kind, value, n) for _ in range(count)]
+    dr.make_opaque(*out)
     return out
 
 
+def _add(target, value, index, active):
+    dr.scatter_add(target, value, index, active, mode=SCATTER_MODE)
+
+
 def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int):
-    """Per-pixel (r, g, b, alpha) Float arrays of length n_pixels = B*H*W."""
+    """Per-pixel (r, g, b, alpha) Float arrays of length n_pixels = B*H*W.
+
+    Kernels: [pass 1] alpha sum + softmax shift (max) or z-buffer depth (min); [hard RGB only]
+    winner's face id (min); [pass 2] the softmax sums or the winner's colour; then one small
+    per-pixel kernel per output.
+    """
+    if dr.width(pairs.bf) == 0:  # nothing reaches any pixel: background, alpha 0, no gradient
+        return tuple(dr.full(t.Float, v, n_pixels) for v in settings.background) + (dr.zeros(t.Float, n_pixels),)
     v = gather_face(t, fv, pairs.bf)
     terms = pair_terms(t, v, pairs.px, pairs.py, c, settings)
     pixel = pairs.pixel
     d = coverage(t, terms, settings)
+    amode, dmode, softmax = settings.alpha_mode, settings.dist_mode, settings.rgb_mode == "softmax"
 
-    # Alpha (step 4) -----------------------------------------------------------------------
-    amode, dmode = settings.alpha_mode, settings.dist_mode
+    # Pass 1: alpha (step 4) and the per-pixel statistic RGB needs -----------------------------
+    (acc,) = _targets(t, n_pixels, 1)
     if amode == "prod" and dmode != "hard":
-        log_t = scatter_sum(t, -softplus(terms.a), pixel, n_pixels, terms.keep)
-        alpha = 1.0 - dr.exp(log_t)
-    elif amode == "prod":  # hard coverage: any face not skipped
-        hits = scatter_sum(t, t.Float(1.0), pixel, n_pixels, terms.keep)
-        alpha = dr.select(hits > 0, t.Float(1.0), 0.0)
+        _add(acc, -softplus(terms.a), pixel, terms.keep)
     elif amode == "sum":
-        alpha = scatter_sum(t, d, pixel, n_pixels, terms.keep) / dr.opaque(t.Float, float(n_faces))
-    else:  # hard
-        hits = scatter_sum(t, t.Float(1.0), pixel, n_pixels, terms.keep & (dr.detach(d) > 0.5))
-        alpha = dr.select(hits > 0, t.Float(1.0), 0.0)
-
-    # RGB (step 8) ---------------------------------------------------------------------------
-    if settings.rgb_mode == "softmax":
+        _add(acc, d, pixel, terms.keep)
+    elif amode == "prod":  # hard coverage: any face not skipped
+        _add(acc, t.Float(1.0), pixel, terms.keep)
+    else:  # hard alpha: any D > 0.5
+        _add(acc, t.Float(1.0), pixel, terms.keep & (dr.detach(d) > 0.5))
+    if softmax:
         zt = (c.far - terms.zp) / c.depth_range
-        ztd = dr.detach(zt)
-        shift = dr.full(t.Float, 0.0, n_pixels) + c.bg_eps
-        dr.scatter_reduce(dr.ReduceOp.Max, shift, ztd, pixel, terms.rgb_ok)
-        dr.eval(shift)
+        (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
+        dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=SCATTER_MODE)
+        dr.eval(acc, shift)
+    else:
+        zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
+    if amode == "prod" and dmode != "hard":
+        alpha = 1.0 - dr.exp(acc)
+    elif amode == "sum":
+        alpha = acc / dr.opaque(t.Float, float(n_faces))
+    else:
+        alpha = dr.select(acc > 0, t.Float(1.0), 0.0)
+
+    # Pass 2: RGB (step 8) ------------------------------------------------------------------------
+    col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
+    if softmax:
         m = dr.gather(t.Float, shift, pixel)
         arg = dr.select(terms.rgb_ok, (zt - m) / c.gamma, 0.0)
         e = dr.select(terms.rgb_ok, d * dr.exp(arg), 0.0)
-        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
+        sums = _targets(t, n_pixels, 4)
+        _add(sums[0], e, pixel, terms.rgb_ok)
+        for ch in range(3):
+            _add(sums[ch + 1], e * col[ch], pixel, terms.rgb_ok)
+        dr.eval(*sums)
         e_bg = dr.exp((c.bg_eps - shift) / c.gamma)
-        s0 = scatter_sum(t, e, pixel, n_pixels, terms.rgb_ok) + e_bg
-        rgb = tuple(
-            (scatter_sum(t, e * col[ch], pixel, n_pixels, terms.rgb_ok) + e_bg * c.bg[ch]) / s0 for ch in range(3)
-        )
+        s0 = sums[0] + e_bg
+        rgb = tuple((sums[ch + 1] + e_bg * c.bg[ch]) / s0 for ch in range(3))
     else:
-        win, has = hard_winner(t, terms, pairs, n_pixels)
-        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
-        rgb = tuple(
-            dr.select(has, scatter_sum(t, col[ch], pixel, n_pixels, win), c.bg[ch]) for ch in range(3)
-        )
+        win = _is_winner(t, terms, pairs, zmin, fmin)
+        sums = _targets(t, n_pixels, 3)
+        for ch in range(3):
+            _add(sums[ch], col[ch], pixel, win)
+        dr.eval(*sums)
+        rgb = tuple(dr.select(has, sums[ch], c.bg[ch]) for ch in range(3))
     return rgb + (alpha,)
 
 
-def hard_winner(t: Types, terms: Terms, pairs: Pairs, n_pixels: int):
-    """The rgb_mode-hard winner per pixel: nearest face with p inside that reaches RGB, ties to
-    the lowest face index. Returns (win (per pair Bool), has (per pixel Bool)) and leaves the
-    per-pixel depth / face in ``terms`` via :func:`zbuffer`."""
-    zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels)
-    win = _is_winner(t, terms, pairs, zmin, fmin)
-    return win, has
-
-
-def zbuffer(t: Types, terms: Terms, pairs: Pairs, n_pixels: int):
-    """Per pixel: depth of the winner (inf where none), its flat face id (0xFFFFFFFF where none), has."""
+def zbuffer(t: Types, terms: Terms, pairs: Pairs, n_pixels: int, extra=None):
+    """Per pixel: depth of the hard winner (inf where none), its flat face id b*F+f (0xFFFFFFFF
+    where none), and whether there is one. ``extra``: a pending target evaluated with pass 1."""
     cand = terms.rgb_ok & terms.inside01
     zd = dr.detach(terms.zp)
-    zmin = dr.full(t.Float, float("inf"), n_pixels)
-    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand)
-    dr.eval(zmin)
+    (zmin,) = _targets(t, n_pixels, 1, float("inf"))
+    (fmin,) = _targets(t, n_pixels, 1, 0xFFFFFFFF, t.UInt32)
+    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=SCATTER_MODE)
+    dr.eval(zmin, *([extra] if extra is not None else []))
     at_min = cand & (zd == dr.gather(t.Float, zmin, pairs.pixel))
-    fmin = dr.full(t.UInt32, 0xFFFFFFFF, n_pixels)
-    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min)
+    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=SCATTER_MODE)
     dr.eval(fmin)
     has = fmin != 0xFFFFFFFF
     return zmin, fmin, has

@@ -17,7 +17,6 @@ from __future__ import annotations
 import glob
 import json
 import os
-import re
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -66,6 +65,7 @@ class ProbeResult:
     llvm_version: tuple[int, int, int] | None
     libllvm_path: str | None
     message: str
+    cuda: bool = False  # Dr.Jit's CUDA backend is usable (independent of LLVM)
 
 
 _PROBE_SRC = r"""
@@ -74,10 +74,11 @@ out = {"stage": "import"}
 try:
     import drjit as dr
     out["drjit"] = dr.__version__
+    out["cuda"] = bool(dr.has_backend(dr.JitBackend.CUDA))
     out["stage"] = "llvm_version"
     out["llvm"] = list(dr.detail.llvm_version()) if dr.has_backend(dr.JitBackend.LLVM) else None
     print(json.dumps(out), flush=True)
-    if out["llvm"] is not None and out["llvm"][0] >= %d:
+    if out["llvm"] is not None and out["llvm"][0] >= MIN_MAJOR:
         from drjit.llvm import Float
         x = dr.arange(Float, 16)
         out["kernel"] = float(dr.sum(x * 2.0 + 1.0)[0])
@@ -85,7 +86,7 @@ try:
 except Exception as exc:
     out["error"] = f"{type(exc).__name__}: {exc}"
     print(json.dumps(out), flush=True)
-""" % MIN_LLVM_MAJOR
+""".replace("MIN_MAJOR", str(MIN_LLVM_MAJOR))
 
 _CACHE: ProbeResult | None = None
 
@@ -93,17 +94,21 @@ _CACHE: ProbeResult | None = None
 def probe(timeout_s: float = 60.0) -> ProbeResult:
     """Check in a subprocess that Dr.Jit's LLVM backend works here (cached per process)."""
     global _CACHE
-    if _CACHE is not None:
-        return _CACHE
-    path = configure_llvm_path()
-    env = dict(os.environ)
+    if _CACHE is None:
+        configure_llvm_path()
+        _CACHE = run_probe(dict(os.environ), timeout_s)
+    return _CACHE
+
+
+def run_probe(env: dict, timeout_s: float = 60.0) -> ProbeResult:
+    """The probe itself, in a fresh interpreter with environment ``env`` (not cached)."""
+    path = env.get("DRJIT_LIBLLVM_PATH")
     try:
         proc = subprocess.run(
             [sys.executable, "-c", _PROBE_SRC], env=env, capture_output=True, text=True, timeout=timeout_s
         )
     except (OSError, subprocess.TimeoutExpired) as exc:
-        _CACHE = ProbeResult(False, None, path, f"drjit probe failed to run ({exc}); {FIX_HINT}")
-        return _CACHE
+        return ProbeResult(False, None, path, f"drjit probe failed to run ({exc}); {FIX_HINT}")
     last = None
     for line in proc.stdout.splitlines():
         if line.startswith("{"):
@@ -111,8 +116,10 @@ def probe(timeout_s: float = 60.0) -> ProbeResult:
                 last = json.loads(line)
             except json.JSONDecodeError:
                 pass
-    _CACHE = _interpret(last, proc.returncode, proc.stderr, path)
-    return _CACHE
+    result = _interpret(last, proc.returncode, proc.stderr, path)
+    if last is not None and last.get("cuda"):
+        result = ProbeResult(result.ok, result.llvm_version, result.libllvm_path, result.message, cuda=True)
+    return result
 
 
 def _interpret(info: dict | None, returncode: int, stderr: str, path: str | None) -> ProbeResult:
@@ -135,8 +142,3 @@ def _interpret(info: dict | None, returncode: int, stderr: str, path: str | None
         detail = info.get("error") or f"the test kernel crashed (exit {returncode})"
         return ProbeResult(False, version, path, f"LLVM {'.'.join(map(str, version))}: {detail}; {FIX_HINT}")
     return ProbeResult(True, version, path, f"drjit {info.get('drjit')} with LLVM {'.'.join(map(str, version))}")
-
-
-def parse_version(text: str) -> tuple[int, ...]:
-    """'19.1.7' -> (19, 1, 7) (used by tests)."""
-    return tuple(int(p) for p in re.findall(r"\d+", text)[:3])

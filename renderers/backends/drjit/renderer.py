@@ -9,9 +9,8 @@ re-runs the forward first).
 
 from __future__ import annotations
 
-import torch
-
 import drjit as dr
+import torch
 
 from ... import binning
 from ...settings import RasterSettings
@@ -69,10 +68,9 @@ def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c:
         _to_dr(t.Float, v) for v in (x.amin(-1), x.amax(-1), y.amin(-1), y.amax(-1))
     )
     _sync_torch(dev)
-    if n == 0:
-        kept = dr.zeros(t.UInt32, 0)
-    else:
-        kept = K.candidate_pairs(t, ent_bf, ent_row0, ent_col0, ent_pix0, box, c, tile, n)
+    kept = K.candidate_pairs(t, ent_bf, ent_row0, ent_col0, ent_pix0, box, c, tile, n) if n else None
+    if kept is None or dr.width(kept) == 0:  # no pair: sizes-0 arrays would not mix with the opaque scalars
+        return K.Pairs(dr.zeros(t.UInt32, 0), dr.zeros(t.UInt32, 0), dr.zeros(t.Float, 0), dr.zeros(t.Float, 0))
     return K.expand_pairs(t, kept, ent_bf, ent_row0, ent_col0, ent_pix0, c, tile)
 
 
@@ -174,8 +172,9 @@ class DrJitRenderer:
     devices = ("cpu", "cuda")
     supports_float64 = True
 
-    def __init__(self, llvm_version=None):
+    def __init__(self, llvm_version=None, devices=("cpu", "cuda")):
         self.llvm_version = llvm_version
+        self.devices = tuple(devices)
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
         return _Rasterize.apply(face_vertices, textures, settings)
@@ -186,6 +185,9 @@ class DrJitRenderer:
         t = K.types_for(face_vertices.device.type, face_vertices.dtype == torch.float64)
         c = K.make_consts(t, settings, 1)
         pairs = _pairs(t, face_vertices, settings, c)
+        if dr.width(pairs.bf) == 0:
+            full = torch.full((b, h, w), -1, device=face_vertices.device)
+            return full.to(face_vertices.dtype), full.to(torch.int64)
         fv = _to_dr(t.Float, face_vertices)
         v = K.gather_face(t, fv, pairs.bf)
         terms = K.pair_terms(t, v, pairs.px, pairs.py, c, settings)
