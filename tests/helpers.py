@@ -3,12 +3,28 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import pytest
 import torch
 
 import renderers
+
+# Device the conformance suite computes on: inputs are built on the CPU and moved there, results
+# come back, so the same tests check CUDA (VMR_TEST_DEVICE=cuda, see scripts/device/gpu.sh).
+DEVICE = torch.device(os.environ.get("VMR_TEST_DEVICE", "cpu"))
+
+
+def rasterize(fv, tex, settings=None, renderer="torch", **kw):
+    """renderers.rasterize on DEVICE; differentiable w.r.t. the CPU inputs; result on the CPU."""
+    return renderers.rasterize(fv.to(DEVICE), tex.to(DEVICE), settings, renderer=renderer, **kw).cpu()
+
+
+def zbuffer(fv, settings=None, renderer="torch", **kw):
+    depth, index = renderers.zbuffer(fv.to(DEVICE), settings, renderer=renderer, **kw)
+    return depth.cpu(), index.cpu()
+
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -42,7 +58,7 @@ def rgba_and_grads(renderer, fv, tex, settings, upstream):
     """Forward and gradients (zeros where autograd gives None) for one backend."""
     a = fv.detach().clone().requires_grad_(True)
     t = tex.detach().clone().requires_grad_(True)
-    out = renderers.rasterize(a, t, settings, renderer=renderer)
+    out = rasterize(a, t, settings, renderer=renderer)
     (out * upstream).sum().backward()
     ga = a.grad if a.grad is not None else torch.zeros_like(a)
     gt = t.grad if t.grad is not None else torch.zeros_like(t)

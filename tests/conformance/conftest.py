@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import renderers
+from tests.helpers import DEVICE
 
 BACKENDS = renderers.known()
 
@@ -18,6 +19,8 @@ def backend(request):
     status = _status(request.param)
     if status != "available":
         pytest.skip(f"backend {request.param!r} {status}")
+    if DEVICE.type not in renderers.get(request.param).devices:
+        pytest.skip(f"backend {request.param!r} does not run on {DEVICE}")
     return request.param
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import renderers
-from tests.helpers import pixel_centre, sigmoid
+from tests.helpers import pixel_centre, rasterize, sigmoid, zbuffer
 
 BIG = [[-3.0, -3.0], [3.0, -3.0], [0.0, 3.0]]  # counter-clockwise, covers the whole image
 
@@ -26,7 +26,7 @@ def scene(faces, colours, dtype=torch.float64):
 def test_deep_inside_large_triangle(backend, dtype):
     s = renderers.RasterSettings(image_size=16, sigma=1e-4, gamma=1e-4, texture_type="vertex")
     fv, tex = scene([tri(BIG, 2.0)], [[0.2, 0.5, 0.8]], dtype)
-    out = renderers.rasterize(fv, tex, s, renderer=backend)
+    out = rasterize(fv, tex, s, renderer=backend)
     centre = out[0, :, 4:12, 4:12]
     assert torch.allclose(centre[3], torch.ones_like(centre[3]), atol=1e-6)
     expect = torch.tensor([0.2, 0.5, 0.8], dtype=dtype).view(3, 1, 1)
@@ -41,13 +41,13 @@ def test_alpha_at_known_distance_outside_edge(backend, d):
     xp, _ = pixel_centre(0, c, s)
     xe = xp - d  # vertical edge at x = xe, the triangle lies to its left
     fv, tex = scene([tri([[xe, -5.0], [xe, 5.0], [xe - 10.0, 0.0]], 2.0)], [[1.0, 1.0, 1.0]])
-    out = renderers.rasterize(fv, tex, s, renderer=backend)
+    out = rasterize(fv, tex, s, renderer=backend)
     expect = sigmoid(-d * d / sigma)
     assert d * d < s.threshold
     torch.testing.assert_close(out[0, 3, :, c], torch.full((9,), expect, dtype=torch.float64), atol=1e-9, rtol=0)
     # inside at the same distance: sigmoid(+d^2/sigma)
     fv2, _ = scene([tri([[xp + d, -5.0], [xp + d, 5.0], [xp + d - 10.0, 0.0]], 2.0)], [[1.0, 1.0, 1.0]])
-    out2 = renderers.rasterize(fv2, tex, s, renderer=backend)
+    out2 = rasterize(fv2, tex, s, renderer=backend)
     torch.testing.assert_close(out2[0, 3, :, c], torch.full((9,), sigmoid(d * d / sigma), dtype=torch.float64),
                                atol=1e-9, rtol=0)  # fmt: skip
 
@@ -60,7 +60,7 @@ def test_beyond_sqrt_threshold_is_background(backend):
     for gap in (1.001 * s.sqrt_threshold, 1.5 * s.sqrt_threshold):
         xe = xp - gap
         fv, tex = scene([tri([[xe, -5.0], [xe, 5.0], [xe - 10.0, 0.0]], 2.0)], [[1.0, 0.0, 0.0]])
-        out = renderers.rasterize(fv, tex, s, renderer=backend)
+        out = rasterize(fv, tex, s, renderer=backend)
         assert torch.all(out[0, 3, :, c:] == 0)
         bg = torch.tensor([0.3, 0.6, 0.9], dtype=torch.float64).view(3, 1)
         torch.testing.assert_close(out[0, :3, :, c:], bg.expand(3, 9).unsqueeze(-1).expand(3, 9, 4), atol=1e-12, rtol=0)
@@ -72,7 +72,7 @@ def test_nearer_face_dominates_as_gamma_shrinks(backend):
     errors = []
     for gamma in (1e-1, 1e-2, 1e-3, 1e-4):
         s = renderers.RasterSettings(image_size=8, sigma=1e-4, gamma=gamma, texture_type="vertex")
-        out = renderers.rasterize(fv, tex, s, renderer=backend)
+        out = rasterize(fv, tex, s, renderer=backend)
         errors.append(float((out[0, :3, 2:6, 2:6] - torch.tensor([0.0, 0.0, 1.0]).view(3, 1, 1).double()).abs().max()))
     assert all(a > b for a, b in zip(errors, errors[1:])), errors
     assert errors[-1] < 1e-9 and errors[0] > 1e-2
@@ -83,10 +83,10 @@ def test_back_faces_vanish_from_rgb_but_count_in_alpha(backend):
     fv, tex = scene([cw], [[0.9, 0.1, 0.4]])
     bg = (0.25, 0.5, 0.75)
     s = renderers.RasterSettings(image_size=8, sigma=1e-4, gamma=1e-4, texture_type="vertex", background=bg)
-    out = renderers.rasterize(fv, tex, s, renderer=backend)
+    out = rasterize(fv, tex, s, renderer=backend)
     assert torch.allclose(out[0, 3], torch.ones(8, 8, dtype=torch.float64), atol=1e-6)
     assert torch.allclose(out[0, :3], torch.tensor(bg, dtype=torch.float64).view(3, 1, 1).expand(3, 8, 8), atol=1e-12)
-    out2 = renderers.rasterize(fv, tex, s.replace(double_sided=True), renderer=backend)
+    out2 = rasterize(fv, tex, s.replace(double_sided=True), renderer=backend)
     expect = torch.tensor([0.9, 0.1, 0.4], dtype=torch.float64).view(3, 1, 1).expand(3, 4, 4)
     assert torch.allclose(out2[0, :3, 2:6, 2:6], expect, atol=1e-6)
 
@@ -105,7 +105,7 @@ def test_surface_texel_selection(backend, r):
     fv = torch.tensor([[[*corners[k], 2.0] for k in range(3)]], dtype=torch.float64).unsqueeze(0)
     codes = torch.arange(r * r, dtype=torch.float64) / (r * r)
     tex = torch.stack((codes, 1 - codes, codes * 0.5), -1).view(1, 1, r * r, 3)
-    out = renderers.rasterize(fv, tex, s, renderer=backend)
+    out = rasterize(fv, tex, s, renderer=backend)
     (x0, y0), (x1, y1), (x2, y2) = corners
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
     wrong, inside = 0, 0
@@ -133,7 +133,7 @@ def test_hard_zbuffer_depth_and_face_index(backend):
     behind = tri(BIG, 0.5)  # nearer than near = 1: never wins, but counts in alpha
     fv = torch.stack([behind, left, right, twin]).unsqueeze(0)
     s = renderers.RasterSettings(image_size=16, sigma=1e-5)
-    depth, index = renderers.zbuffer(fv, s, renderer=backend)
+    depth, index = zbuffer(fv, s, renderer=backend)
     assert index.dtype == torch.int64 and depth.shape == (1, 16, 16)
     for row in range(16):
         for col in range(16):
@@ -144,7 +144,7 @@ def test_hard_zbuffer_depth_and_face_index(backend):
             assert int(index[0, row, col]) == want, (row, col)
             assert float(depth[0, row, col]) == pytest.approx({2: 2.0, 1: 3.0, -1: -1.0}[want], abs=1e-12)
     tex = torch.ones(1, 4, 3, 3, dtype=torch.float64)
-    alpha = renderers.rasterize(fv, tex, s.replace(texture_type="vertex"), renderer=backend)[0, 3]
+    alpha = rasterize(fv, tex, s.replace(texture_type="vertex"), renderer=backend)[0, 3]
     assert torch.allclose(alpha, torch.ones_like(alpha), atol=1e-6)
 
 
@@ -153,7 +153,7 @@ def test_faces_behind_the_camera_are_skipped(backend):
     fv, tex = scene([bad], [[1.0, 1.0, 1.0]])
     fv.requires_grad_(True)
     s = renderers.RasterSettings(image_size=8, sigma=1e-4, gamma=1e-4, texture_type="vertex")
-    out = renderers.rasterize(fv, tex, s, renderer=backend)
+    out = rasterize(fv, tex, s, renderer=backend)
     assert torch.all(out == 0)
     out.sum().backward()
     assert fv.grad is None or torch.all(fv.grad == 0)

@@ -9,7 +9,7 @@ import trimesh
 
 import renderers
 from renderers.backends.torch.dense import dense_rasterize
-from tests.helpers import TOLERANCES, random_soup, random_textures, rgba_and_grads
+from tests.helpers import DEVICE, TOLERANCES, random_soup, random_textures, rasterize, rgba_and_grads
 
 ALL_MODES = [
     dict(dist_mode=d, alpha_mode=a, rgb_mode=r, texture_type=t, double_sided=ds)
@@ -96,10 +96,28 @@ def test_sphere_small_gamma_float32_against_float64(backend):
     """At gamma = 1e-4 float32 differs from float64 by up to ~3e-4 on a few percent of pixels
     (spec precision note); a wrong term shows as errors of order 1e-1."""
     fv64, tex64, settings = _sphere_scene(torch.float64)
-    ref = renderers.rasterize(fv64, tex64, settings, renderer="torch")
-    out = renderers.rasterize(fv64.float(), tex64.float(), settings, renderer=backend).double()
+    ref = rasterize(fv64, tex64, settings, renderer="torch")
+    out = rasterize(fv64.float(), tex64.float(), settings, renderer=backend).double()
     err = (out - ref).abs().flatten()
     assert float(torch.quantile(err, 0.95)) < 1e-4, float(torch.quantile(err, 0.95))
     assert float(err.max()) < 2e-2, float(err.max())
-    out64 = renderers.rasterize(fv64, tex64, settings, renderer=backend)
+    out64 = rasterize(fv64, tex64, settings, renderer=backend)
     assert float((out64 - ref).abs().max()) < 1e-8
+
+
+@pytest.mark.parametrize("mode", [dict(), dict(texture_type="vertex", rgb_mode="hard")], ids=_ids)
+def test_device_agrees_with_cpu_float32(backend, mode):
+    """On a GPU (VMR_TEST_DEVICE=cuda), every backend agrees with the CPU torch reference in float32."""
+    if DEVICE.type == "cpu":
+        pytest.skip("VMR_TEST_DEVICE is cpu; run with VMR_TEST_DEVICE=cuda on a GPU machine")
+    fv, tex, settings = _sphere_scene(torch.float32)
+    settings = settings.replace(gamma=1e-2, **mode)
+    g = torch.Generator().manual_seed(3)
+    upstream = torch.randn(fv.shape[0], 4, settings.height, settings.width, generator=g)
+    o, gv, gt = rgba_and_grads(backend, fv, tex, settings, upstream)
+    a = fv.clone().requires_grad_(True)
+    t = tex.clone().requires_grad_(True)
+    ref = renderers.rasterize(a, t, settings, renderer="torch")
+    (ref * upstream).sum().backward()
+    assert float((o - ref.detach()).abs().max()) < 2e-4
+    assert float((gv - a.grad).abs().max()) <= 2e-3 * float(a.grad.abs().max())

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import renderers
-from tests.helpers import random_soup, random_textures
+from tests.helpers import random_soup, random_textures, rasterize
 
 GRAD_MODES = [
     dict(dist_mode=d, alpha_mode=a, rgb_mode=r, texture_type=t)
@@ -22,7 +22,7 @@ def _ids(m):
 
 def _function(backend, settings, upstream_seed=3):
     def f(fv, tex):
-        return renderers.rasterize(fv, tex, settings, renderer=backend)
+        return rasterize(fv, tex, settings, renderer=backend)
 
     return f
 
@@ -52,6 +52,6 @@ def test_gradients_are_not_trivially_zero(backend):
     settings = renderers.RasterSettings(image_size=8, sigma=4e-3, gamma=3e-2)
     fv = random_soup(b=1, f=3, seed=11).requires_grad_(True)
     tex = random_textures(fv, settings).requires_grad_(True)
-    renderers.rasterize(fv, tex, settings, renderer=backend).square().sum().backward()
+    rasterize(fv, tex, settings, renderer=backend).square().sum().backward()
     assert fv.grad.abs().sum() > 1e-3 and tex.grad.abs().sum() > 1e-3
     assert fv.grad[..., 2].abs().sum() > 0  # depth gradients through the softmax

@@ -6,6 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import renderers
+from tests.helpers import rasterize
 
 coord = st.floats(-1.5, 1.5, allow_nan=False, width=32)
 depth = st.floats(0.25, 120.0, allow_nan=False, width=32)
@@ -48,7 +49,7 @@ def test_random_soups_are_finite_and_bounded(backend, case):
     t = 4 if s.texture_type == "surface" else 3
     tex = torch.rand(1, fv.shape[1], t, 3).requires_grad_(True)
     fv = fv.requires_grad_(True)
-    out = renderers.rasterize(fv, tex, s, renderer=backend)
+    out = rasterize(fv, tex, s, renderer=backend)
     assert torch.isfinite(out).all()
     assert float(out.detach().min()) >= 0.0 and float(out.detach().max()) <= 1.0 + 1e-6
     (out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
