@@ -34,7 +34,7 @@ _MI = None
 
 
 def _mitsuba():
-    """Import mitsuba once, with a working libLLVM, and select the CPU AD variant."""
+    """Import mitsuba once, with a working libLLVM, and select the CPU AD variant (on every call)."""
     global _MI
     if _MI is None:
         import sys
@@ -52,8 +52,9 @@ def _mitsuba():
             raise RuntimeError(
                 "mitsuba reference unavailable: pip install 'vmr[drjit]' (mitsuba==3.9.*)"
             ) from exc
-        mi.set_variant(VARIANT)
         _MI = mi
+    if _MI.variant() != VARIANT:  # the variant is process-global: other code may have switched it
+        _MI.set_variant(VARIANT)
     return _MI
 
 
