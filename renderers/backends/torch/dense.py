@@ -54,8 +54,11 @@ def _pixel_chunk(fv: torch.Tensor, tex: torch.Tensor, rows: torch.Tensor, cols: 
     if settings.rgb_mode == "softmax":
         zt = T.normalized_depth(t, settings)
         m = torch.where(t.rgb_ok, zt, torch.full_like(zt, -float("inf"))).amax(-1).clamp(min=settings.bg_eps).detach()
-        wgt = torch.where(t.rgb_ok, T.coverage(t, settings) * torch.exp((zt - m.unsqueeze(-1)) / settings.gamma),
-                          torch.zeros_like(zt))  # fmt: skip
+        # mask the exponent, not only its result: faces outside the sum (back faces, say) may sit
+        # above the shift m, and exp of their exponent would overflow to inf, whose unused
+        # gradient (0 * inf) is NaN
+        expo = torch.where(t.rgb_ok, (zt - m.unsqueeze(-1)) / settings.gamma, torch.zeros_like(zt))
+        wgt = torch.where(t.rgb_ok, T.coverage(t, settings) * torch.exp(expo), torch.zeros_like(zt))
         bgw = torch.exp((settings.bg_eps - m) / settings.gamma)
         rgb = ((wgt.unsqueeze(-1) * colour).sum(-2) + bgw.unsqueeze(-1) * bg) / (wgt.sum(-1) + bgw).unsqueeze(-1)
     else:
