@@ -9,7 +9,7 @@ Standard cases (names as ``--cases`` accepts them):
 
 - ``sphere1280-b8-{64,128,256}``: icosphere level 3 (642 vertices, 1,280 faces), radius 0.7, weak
   perspective (scale 1, no shift, z_offset 3), 8 random rotations, R = 6 random surface textures.
-- ``cow-b4-{128,256}``: Keenan Crane's spot cow (5,856 faces) from ``/work/shared/data/cow_mesh``,
+- ``cow-b4-{128,256}``: Keenan Crane's spot cow (5,856 faces) from ``../shared/data/cow_mesh``,
   centred and scaled to radius 0.7, 4 random rotations, vertex colours looked up from its UV
   texture. Skipped with a message where the file is missing.
 - ``sphere{1280,5120,20480,81920}-b1-256``: icosphere levels 3..6 at 256 px (face scaling).
@@ -31,7 +31,7 @@ import torch
 import renderers
 from renderers import binning
 
-COW_OBJ = Path(os.environ.get("VMR_COW_OBJ", "/work/shared/data/cow_mesh/cow.obj"))
+COW_OBJ = Path(os.environ.get("VMR_COW_OBJ", Path(__file__).resolve().parents[2] / "shared/data/cow_mesh/cow.obj"))
 RADIUS = 0.7  # mesh radius in NDC units: the object fills most of the frame with a margin
 Z_OFFSET = 3.0  # depth of the object's centre: z in [2.3, 3.7], well inside near = 1, far = 100
 TEXELS_PER_SIDE = 6  # R of the sphere's surface textures (36 texels a face)
@@ -156,7 +156,7 @@ def load_cow() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if "cow" in _COW_CACHE:
         return _COW_CACHE["cow"]
     if not COW_OBJ.is_file():
-        raise CaseUnavailable(f"cow mesh not found at {COW_OBJ} (is /work/shared mounted? set VMR_COW_OBJ)")
+        raise CaseUnavailable(f"cow mesh not found at {COW_OBJ} (is ../shared beside the repository? set VMR_COW_OBJ)")
     import trimesh
 
     m = trimesh.load(str(COW_OBJ), process=False, force="mesh")

@@ -5,8 +5,8 @@
 #   here, once:  bash scripts/device/gpu.sh fetch          # download wheels into .whl/ (git-ignored)
 #   device call 1 (carry .whl/wparts/warp.part00):               bash scripts/device/gpu.sh stage
 #   device call 2 (carry .whl/wparts/warp.part01):               bash scripts/device/gpu.sh stage
-#   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py): bash scripts/device/gpu.sh stage install conformance
-#   device call 4:                                               bash scripts/device/gpu.sh bench fit
+#   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py):
+#                                          bash scripts/device/gpu.sh stage install conformance bench fit
 #
 # Consecutive calls must come while the machine is still warm (it keeps /tmp about 30 s after a call).
 # Results go to $OUT (fetched back by the device tool) and are then committed under benchmarks/results/cuda/.
@@ -17,6 +17,7 @@ STAGE=/tmp/vmr_wparts
 OUT=${OUT:-/tmp/vmr_out}
 mkdir -p "$SITE" "$STAGE" "$OUT"
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
+[ -f .whl/py/cow.obj ] && export VMR_COW_OBJ="$PWD/.whl/py/cow.obj"
 
 step_fetch() {
     local plat="--only-binary=:all: --python-version 3.12 --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform any"
@@ -24,6 +25,7 @@ step_fetch() {
     python3 -m pip download -q --no-deps $plat -d .whl/warp "warp-lang==1.19.0"
     python3 -m pip download -q --no-deps $plat -d .whl/dj "drjit==1.5.0"
     python3 -m pip download -q --no-deps $plat -d .whl/py "trimesh==4.11.5" hypothesis sortedcontainers attrs
+    cp ../shared/data/cow_mesh/cow.obj .whl/py/  # the benchmark's cow case (no ../shared on the device)
     rm -f .whl/wparts/warp.part*
     split -b 52M -d .whl/warp/warp_lang-*.whl .whl/wparts/warp.part
     ls -la .whl/wparts .whl/dj .whl/py
@@ -43,24 +45,23 @@ step_install() {
 
 step_conformance() {
     nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
-    VMR_TEST_DEVICE=cuda python3 -m pytest -q -ra -p no:cacheprovider tests/conformance tests/test_cameras.py \
+    VMR_TEST_DEVICE=cuda timeout ${CONF_TIMEOUT:-300} python3 -m pytest -q -ra -p no:cacheprovider tests/conformance tests/test_cameras.py \
         2>&1 | tee "$OUT/conformance_cuda.log" | tail -40
 }
 
 step_bench() {
-    python3 -m vmr.cli bench --device cuda --out "$OUT/bench" 2>&1 | tee "$OUT/bench_cuda.log" | tail -60
+    timeout ${BENCH_TIMEOUT:-240} python3 -m benchmarks --device cuda --no-dense --out "$OUT/bench" 2>&1 \
+        | tee "$OUT/bench_cuda.log" | tail -70
 }
 
 step_fit() {
-    for r in torch warp drjit; do
-        for s in 128 256; do
-            python3 -m vmr.cli fit --device cuda --renderer $r --views 8 --steps 20 --image-size $s \
-                --out "/tmp/fit_${r}_${s}" --quiet 2>&1 | grep -E "seconds_per_step|iou\"" | sed "s/^/$r $s px: /"
-        done
-    done | tee "$OUT/fit_cuda.txt"
+    timeout ${FIT_TIMEOUT:-120} python3 -m benchmarks.bm_fit_step --device cuda --sizes 128,256 --views 8 \
+        --json "$OUT/fit_step_cuda.json" 2>&1 | tee "$OUT/fit_step_cuda.md" | tail -12
 }
 
+failed=0
 for s in "$@"; do
     echo "== $s"
-    "step_$s" || { echo "step $s failed"; exit 1; }
+    "step_$s" || { echo "step $s failed"; failed=1; }
 done
+exit $failed
