@@ -80,7 +80,7 @@ def main(argv=None) -> int:
         res = time_steps(backends, size, a.views, a.device, a.repeats)
         for b, r in res.items():
             rows.append(dict(device=a.device, size=size, views=a.views, backend=b, **r))
-    print(f"| device | px | views | backend | step ms (median) | min-max |\n|---|---:|---:|---|---:|---|")
+    print("| device | px | views | backend | step ms (median) | min-max |\n|---|---:|---:|---|---:|---|")
     for r in rows:
         print(f"| {r['device']} | {r['size']} | {r['views']} | {r['backend']} | {r['median_ms']:.1f} | "
               f"{r['min_ms']:.1f}-{r['max_ms']:.1f} |")  # fmt: skip
