@@ -4,8 +4,9 @@ Every function here works on flat Dr.Jit arrays of one module (``drjit.llvm.ad``
 tensors, ``drjit.cuda.ad`` for CUDA ones) and follows ``renderers/backends/torch/terms.py`` term
 by term. Work is organised around explicit pixel-face *pairs*:
 
-1. candidates: every (tile-face entry of :func:`renderers.binning.tile_bins`, pixel of that
-   tile) is one lane; the exact grown-box test (``binning.in_grown_box``) is applied per lane and
+1. candidates: every (face, pixel of the face's conservative pixel box, as
+   ``binning.face_pixel_ranges``) is one lane, expanded in Dr.Jit (prefix sums, no torch ops);
+   the exact grown-box test (``binning.in_grown_box``) is applied per lane and
    :func:`drjit.compress` keeps the survivors. Pairs of one face are contiguous, so the
    backward pass's scatter-adds into the face arrays reduce within SIMD packets;
 2. per pair: barycentrics, coverage, depth, facing, colour (plain vectorized arithmetic, so
@@ -94,27 +95,89 @@ def make_consts(t: Types, settings, texels: int) -> Consts:
     )
 
 
-def candidate_pairs(t: Types, ent_bf, ent_row0, ent_col0, ent_pix0, box, c: Consts, tile: int, n_entries: int):
-    """Indices of the (tile entry, pixel-in-tile) lanes that pass the exact grown-box test.
+def _div_small(I, F, a, b, b_float):
+    """a // b for Int32 arrays 0 <= a < 2^24, b >= 1 (b_float = b as Float) without integer
+    division (which LLVM scalarizes on x86): a float estimate, off by at most one, corrected."""
+    q = I(dr.floor((F(a) + 0.5) / b_float))
+    q = dr.select(q * b > a, q - 1, q)
+    return dr.select((q + 1) * b <= a, q + 1, q)
 
-    ent_*: (N,) per tile-face entry: flat face id b*F+f, first row / column of the tile, and the
-    flat index of pixel (b, 0, 0). box: (xmin, xmax, ymin, ymax) per flat face id (no grad).
-    Returns the kept lane ids (UInt32, ascending) -- lane = entry * tile^2 + local pixel.
+
+def face_box_pairs(t: Types, fv, c: Consts, n_bf: int, n_faces: int, height: int, width: int):
+    """Pixel-face pairs passing the exact grown-box test, expanded per face in Dr.Jit (no tiles).
+
+    fv: flat (B*F*9,) detached face vertices. Each valid face (all z > 0) gets one lane per pixel
+    of its conservative pixel box (floor / ceil of the grown box edges, clamped to the image, as
+    ``binning.face_pixel_ranges``); the exact test ``binning.in_grown_box`` is applied per lane
+    and the survivors kept. Pairs come out face-major: (b, f, r, c) order, one face contiguous.
+    Returns :class:`Pairs`, or None when no pair survives.
     """
-    lanes = dr.arange(t.UInt32, n_entries * tile * tile)
-    e = lanes // (tile * tile)
-    local = lanes % (tile * tile)
-    bf = dr.gather(t.UInt32, ent_bf, e)
-    row = dr.gather(t.UInt32, ent_row0, e) + local // tile
-    col = dr.gather(t.UInt32, ent_col0, e) + local % tile
+    F, U, I = t.Float, t.UInt32, t.Int32
+    bf = dr.arange(U, n_bf)
+    v = gather_face(t, fv, bf)
+    xs, ys, zs = [v[k][0] for k in range(3)], [v[k][1] for k in range(3)], [v[k][2] for k in range(3)]
+    xmin = dr.minimum(dr.minimum(xs[0], xs[1]), xs[2])
+    xmax = dr.maximum(dr.maximum(xs[0], xs[1]), xs[2])
+    ymin = dr.minimum(dr.minimum(ys[0], ys[1]), ys[2])
+    ymax = dr.maximum(dr.maximum(ys[0], ys[1]), ys[2])
+    valid = (zs[0] > 0) & (zs[1] > 0) & (zs[2] > 0)
+    xlo, xhi, ylo, yhi = xmin - c.grow, xmax + c.grow, ymin - c.grow, ymax + c.grow
+    # column c has centre x = (2c + 1 - W)/s  <=>  c = (x s + W - 1)/2 ; row r: r = (H - 1 - y s)/2
+    wm1, hm1 = c.width - 1.0, c.height - 1.0
+    c0 = I(dr.clip(dr.floor((xlo * c.scale + wm1) * 0.5), 0.0, c.width))
+    c1 = I(dr.clip(dr.ceil((xhi * c.scale + wm1) * 0.5), -1.0, wm1))
+    r0 = I(dr.clip(dr.floor((hm1 - yhi * c.scale) * 0.5), 0.0, c.height))
+    r1 = I(dr.clip(dr.ceil((hm1 - ylo * c.scale) * 0.5), -1.0, hm1))
+    ncol, nrow = c1 - c0 + 1, r1 - r0 + 1
+    nonempty = valid & (ncol > 0) & (nrow > 0)
+    count = U(dr.select(nonempty, ncol * nrow, 0))
+    ncol_f = F(ncol)
+    dr.eval(count, c0, r0, ncol, ncol_f, xlo, xhi, ylo, yhi)
+    nz = dr.compress(count > 0)
+    if dr.width(nz) == 0:
+        return None
+    cnt = dr.gather(U, count, nz)
+    offs = dr.prefix_sum(cnt)
+    dr.eval(offs)
+    total = int(offs[dr.width(offs) - 1] + cnt[dr.width(cnt) - 1])
+    if total == 0:
+        return None
+    marks = dr.zeros(U, total)
+    dr.scatter(marks, U(1), offs)
+    rank1 = dr.prefix_reduce(dr.ReduceOp.Add, marks, exclusive=False)  # 1 + rank of the lane's face in nz
+    dr.eval(rank1)
+    wu = c.width_u
+
+    def lanes(lane, rank1_l):
+        rank_l = rank1_l - 1
+        face = dr.gather(U, nz, rank_l)
+        local = I(lane - dr.gather(U, offs, rank_l))
+        # local // ncol without integer division (scalarized on the CPU): a float estimate, corrected
+        nc = dr.maximum(dr.gather(I, ncol, face), 1)  # >= 1 (tail lanes of a packet gather 0)
+        q = _div_small(I, F, local, nc, dr.gather(F, ncol_f, face))
+        row = dr.gather(I, r0, face) + q
+        col = dr.gather(I, c0, face) + (local - q * nc)
+        return face, row, col
+
+    lane = dr.arange(U, total)
+    face, row, col = lanes(lane, rank1)
     px, py = pixel_centre(t, row, col, c)
-    xlo = dr.gather(t.Float, box[0], bf) - c.grow
-    xhi = dr.gather(t.Float, box[1], bf) + c.grow
-    ylo = dr.gather(t.Float, box[2], bf) - c.grow
-    yhi = dr.gather(t.Float, box[3], bf) + c.grow
-    inside_image = (t.Float(col) < c.width) & (t.Float(row) < c.height)
-    keep = inside_image & (px >= xlo) & (px <= xhi) & (py >= ylo) & (py <= yhi)
-    return dr.compress(keep)
+    keep = (
+        (px >= dr.gather(F, xlo, face)) & (px <= dr.gather(F, xhi, face))
+        & (py >= dr.gather(F, ylo, face)) & (py <= dr.gather(F, yhi, face))
+    )
+    kept = dr.compress(keep)
+    if dr.width(kept) == 0:
+        return None
+    face, row, col = lanes(kept, dr.gather(U, rank1, kept))
+    px, py = pixel_centre(t, row, col, c)
+    if n_bf < 2**24:
+        batch = U(_div_small(I, F, I(face), dr.opaque(I, n_faces), dr.opaque(F, float(n_faces))))
+    else:
+        batch = face // dr.opaque(U, n_faces)
+    pixel = (batch * dr.opaque(U, height) + U(row)) * wu + U(col)
+    dr.eval(face, pixel, px, py)
+    return Pairs(face, pixel, px, py)
 
 
 def pixel_centre(t: Types, row, col, c: Consts):
@@ -132,17 +195,6 @@ class Pairs:
     pixel: object  # UInt32 flat pixel id (b*H + r)*W + c
     px: object
     py: object
-
-
-def expand_pairs(t: Types, kept, ent_bf, ent_row0, ent_col0, ent_pix0, c: Consts, tile: int) -> Pairs:
-    e = kept // (tile * tile)
-    local = kept % (tile * tile)
-    bf = dr.gather(t.UInt32, ent_bf, e)
-    row = dr.gather(t.UInt32, ent_row0, e) + local // tile
-    col = dr.gather(t.UInt32, ent_col0, e) + local % tile
-    pixel = dr.gather(t.UInt32, ent_pix0, e) + row * c.width_u + col
-    px, py = pixel_centre(t, row, col, c)
-    return Pairs(bf, pixel, px, py)
 
 
 @dataclass

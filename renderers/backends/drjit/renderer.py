@@ -39,39 +39,25 @@ def _texels(textures: torch.Tensor, settings: RasterSettings) -> int:
     return int(round(textures.shape[2] ** 0.5))
 
 
-def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c: K.Consts) -> K.Pairs:
-    """Pixel-face pairs passing the exact grown-box test, from the tile bins (torch) expanded and
-    tested in Dr.Jit."""
+def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c: K.Consts, fv=None) -> K.Pairs:
+    """Pixel-face pairs passing the exact grown-box test, expanded from each face's conservative
+    pixel box and tested in Dr.Jit (``K.face_box_pairs``). ``fv``: the flat Dr.Jit copy of
+    face_vertices if there is one already (it is detached here)."""
     b, f = face_vertices.shape[:2]
     h, w = settings.height, settings.width
-    fv = face_vertices.detach()
-    bins = binning.tile_bins(fv, settings)
-    tile = bins.tile_size
-    n_tiles = bins.tiles_x * bins.tiles_y
-    counts = (bins.offsets[1:] - bins.offsets[:-1]).long()
-    n = int(bins.faces.numel())
-    if n * tile * tile > _UINT32_LIMIT or b * f * 9 > _UINT32_LIMIT or b * h * w > _UINT32_LIMIT:
-        raise ValueError(f"{n} tile-face entries of {tile}x{tile} pixels exceed 32-bit indices; render fewer images")
-    dev = fv.device
-    tile_id = torch.repeat_interleave(torch.arange(b * n_tiles, device=dev), counts, output_size=n)
-    batch = torch.div(tile_id, n_tiles, rounding_mode="floor")
-    local = tile_id - batch * n_tiles
-    ty = torch.div(local, bins.tiles_x, rounding_mode="floor")
-    tx = local - ty * bins.tiles_x
-    i32 = torch.int32
-    ent_bf = t.UInt32((batch * f + bins.faces.long()).to(i32))
-    ent_row0 = t.UInt32((ty * tile).to(i32))
-    ent_col0 = t.UInt32((tx * tile).to(i32))
-    ent_pix0 = t.UInt32((batch * (h * w)).to(i32))
-    x, y = fv[..., 0], fv[..., 1]
-    box = tuple(
-        _to_dr(t.Float, v) for v in (x.amin(-1), x.amax(-1), y.amin(-1), y.amax(-1))
-    )
-    _sync_torch(dev)
-    kept = K.candidate_pairs(t, ent_bf, ent_row0, ent_col0, ent_pix0, box, c, tile, n) if n else None
-    if kept is None or dr.width(kept) == 0:  # no pair: sizes-0 arrays would not mix with the opaque scalars
+    if b * f * 9 > _UINT32_LIMIT or b * h * w > _UINT32_LIMIT:
+        raise ValueError(f"{b} x {f} faces at {h}x{w} px exceed 32-bit indices; render fewer images")
+    if fv is None:
+        fv = _to_dr(t.Float, face_vertices)
+    if b * f * h * w > _UINT32_LIMIT:  # the number of candidate lanes could overflow 32 bits: check it
+        # (cheap upper bound from the binning ranges, in torch)
+        if int(binning.pair_counts(face_vertices.detach(), settings).sum()) > _UINT32_LIMIT:
+            raise ValueError("too many pixel-face candidates for 32-bit indices; render fewer images")
+    _sync_torch(face_vertices.device)  # Dr.Jit reads fv on its own stream
+    pairs = K.face_box_pairs(t, dr.detach(fv), c, b * f, f, h, w)
+    if pairs is None:  # no pair: sizes-0 arrays would not mix with the opaque scalars
         return K.Pairs(dr.zeros(t.UInt32, 0), dr.zeros(t.UInt32, 0), dr.zeros(t.Float, 0), dr.zeros(t.Float, 0))
-    return K.expand_pairs(t, kept, ent_bf, ent_row0, ent_col0, ent_pix0, c, tile)
+    return pairs
 
 
 class _Forward:
@@ -90,8 +76,8 @@ class _Forward:
         c = K.make_consts(t, settings, texels)
         b, f = self.shape[:2]
         n_pixels = b * settings.height * settings.width
-        pairs = _pairs(t, face_vertices, settings, c)
         self.fv = _to_dr(t.Float, face_vertices)
+        pairs = _pairs(t, face_vertices, settings, c)
         self.tex = _to_dr(t.Float, textures)
         if grad_fv:
             dr.enable_grad(self.fv)
