@@ -226,7 +226,7 @@ def _segment_d2(ax, ay, bx, by, px, py):
 def gather_face(t: Types, fv, bf):
     """The 9 coordinates of each pair's face from flat fv (B*F*9,), AD-attached: [[x,y,z] x 3]."""
     base = bf * 9
-    return [[dr.gather(t.Float, fv, base + (3 * k + j)) for j in range(3)] for k in range(3)]
+    return [[dr.gather(t.Float, fv, base + (3 * k + j), mode=SCATTER_MODE) for j in range(3)] for k in range(3)]
 
 
 def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
@@ -283,9 +283,9 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
     if settings.texture_type == "vertex":
         base = bf * 9
         return tuple(
-            wn[0] * dr.gather(t.Float, tex, base + ch)
-            + wn[1] * dr.gather(t.Float, tex, base + (3 + ch))
-            + wn[2] * dr.gather(t.Float, tex, base + (6 + ch))
+            wn[0] * dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE)
+            + wn[1] * dr.gather(t.Float, tex, base + (3 + ch), mode=SCATTER_MODE)
+            + wn[2] * dr.gather(t.Float, tex, base + (6 + ch), mode=SCATTER_MODE)
             for ch in range(3)
         )
     wd = [dr.detach(w) for w in wn]
@@ -296,7 +296,7 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
     lower = (rm1 - i - j) <= wd[2] * r
     idx = t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))
     base = (bf * texels + idx) * 3
-    return tuple(dr.gather(t.Float, tex, base + ch) for ch in range(3))
+    return tuple(dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE) for ch in range(3))
 
 
 def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
@@ -342,7 +342,8 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         zt = (c.far - terms.zp) / c.depth_range
         (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
         dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=SCATTER_MODE)
-        dr.eval(acc, shift)
+        rgb_ok = t.UInt32(terms.rgb_ok)  # (a Bool output makes this kernel much slower)
+        dr.eval(acc, shift, rgb_ok)
     else:
         zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
     if amode == "prod" and dmode != "hard":
@@ -353,20 +354,31 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         alpha = dr.select(acc > 0, t.Float(1.0), 0.0)
 
     # Pass 2: RGB (step 8) ------------------------------------------------------------------------
-    col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
     if softmax:
-        m = dr.gather(t.Float, shift, pixel)
-        arg = dr.select(terms.rgb_ok, (zt - m) / c.gamma, 0.0)
-        e = dr.select(terms.rgb_ok, d * dr.exp(arg), 0.0)
+        # only the pairs that reach RGB (about half of them on a closed mesh: back faces drop out),
+        # recomputed from the face arrays so that AD sees a second, smaller graph
         sums = _targets(t, n_pixels, 4)
-        _add(sums[0], e, pixel, terms.rgb_ok)
-        for ch in range(3):
-            _add(sums[ch + 1], e * col[ch], pixel, terms.rgb_ok)
+        sel = dr.compress(rgb_ok != 0)
+        if dr.width(sel) > 0:
+            bf2, pixel2 = dr.gather(t.UInt32, pairs.bf, sel), dr.gather(t.UInt32, pixel, sel)
+            v2 = gather_face(t, fv, bf2)
+            terms2 = pair_terms(t, v2, dr.gather(t.Float, pairs.px, sel), dr.gather(t.Float, pairs.py, sel), c, settings)
+            d2 = coverage(t, terms2, settings)
+            zt2 = (c.far - terms2.zp) / c.depth_range
+            col = face_colour(t, tex, bf2, terms2.wn, settings, texels, c)
+            ok = terms2.rgb_ok
+            m = dr.gather(t.Float, shift, pixel2)
+            arg = dr.select(ok, (zt2 - m) / c.gamma, 0.0)
+            e = dr.select(ok, d2 * dr.exp(arg), 0.0)
+            _add(sums[0], e, pixel2, ok)
+            for ch in range(3):
+                _add(sums[ch + 1], e * col[ch], pixel2, ok)
         dr.eval(*sums)
         e_bg = dr.exp((c.bg_eps - shift) / c.gamma)
         s0 = sums[0] + e_bg
         rgb = tuple((sums[ch + 1] + e_bg * c.bg[ch]) / s0 for ch in range(3))
     else:
+        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
         win = _is_winner(t, terms, pairs, zmin, fmin)
         sums = _targets(t, n_pixels, 3)
         for ch in range(3):
