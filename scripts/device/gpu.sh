@@ -3,10 +3,11 @@
 # device call; the warp wheel (~150 MB) is over one call's 64 MiB, so it travels in parts:
 #
 #   here, once:  bash scripts/device/gpu.sh fetch          # download wheels into .whl/ (git-ignored)
-#   device call 1 (carry .whl/wparts/warp.part00):               bash scripts/device/gpu.sh stage
-#   device call 2 (carry .whl/wparts/warp.part01):               bash scripts/device/gpu.sh stage
+#   device call 1 (carry .whl/wparts/warp.part00 .whl/dj .whl/py): torch and drjit first
+#        TEST_K="not warp" BACKENDS=torch,drjit bash scripts/device/gpu.sh stage install conformance bench fit
+#   device call 2 (carry .whl/wparts/warp.part01):     bash scripts/device/gpu.sh stage
 #   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py):
-#                                          bash scripts/device/gpu.sh stage install conformance bench fit
+#        TEST_K=warp BACKENDS=torch,warp bash scripts/device/gpu.sh stage install conformance bench fit
 #
 # Consecutive calls must come while the machine is still warm (it keeps /tmp about 30 s after a call).
 # Results go to $OUT (fetched back by the device tool) and are then committed under benchmarks/results/cuda/.
@@ -37,25 +38,34 @@ step_stage() {
 }
 
 step_install() {
-    cat "$STAGE"/warp.part* > /tmp/warp_lang-1.19.0-py3-none-manylinux_2_28_x86_64.whl
+    # drjit + pure-Python helpers always; warp once all of its parts are staged
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" \
-        /tmp/warp_lang-1.19.0-py3-none-manylinux_2_28_x86_64.whl .whl/dj/*.whl .whl/py/*.whl || return 1
-    python3 -c "import torch, warp, drjit, renderers; print(torch.__version__, torch.cuda.get_device_name(0)); print(renderers.available())"
+        .whl/dj/*.whl .whl/py/*.whl || return 1
+    if [ "$(ls "$STAGE"/warp.part* 2>/dev/null | wc -l)" -ge "${WARP_PARTS:-3}" ]; then
+        cat "$STAGE"/warp.part* > /tmp/warp_lang-1.19.0-py3-none-manylinux_2_28_x86_64.whl
+        python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$SITE" \
+            /tmp/warp_lang-1.19.0-py3-none-manylinux_2_28_x86_64.whl || return 1
+    else
+        echo "warp not installed yet ($(ls "$STAGE" | wc -l) of ${WARP_PARTS:-3} parts staged)"
+    fi
+    python3 -c "import torch, renderers; print(torch.__version__, torch.cuda.get_device_name(0)); print(renderers.available())"
 }
 
 step_conformance() {
     nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
-    VMR_TEST_DEVICE=cuda timeout ${CONF_TIMEOUT:-300} python3 -m pytest -q -ra -p no:cacheprovider tests/conformance tests/test_cameras.py \
+    VMR_TEST_DEVICE=cuda timeout ${CONF_TIMEOUT:-300} python3 -m pytest -q -ra -p no:cacheprovider tests/conformance tests/test_cameras.py ${TEST_K:+-k "$TEST_K"} \
         2>&1 | tee "$OUT/conformance_cuda.log" | tail -40
 }
 
 step_bench() {
-    timeout ${BENCH_TIMEOUT:-240} python3 -m benchmarks --device cuda --no-dense --out "$OUT/bench" 2>&1 \
+    local plots=""
+    python3 -c "import matplotlib" 2>/dev/null || plots="--no-plots"
+    timeout ${BENCH_TIMEOUT:-240} python3 -m benchmarks --device cuda --no-dense $plots ${BACKENDS:+--backends $BACKENDS} --out "$OUT/bench" 2>&1 \
         | tee "$OUT/bench_cuda.log" | tail -70
 }
 
 step_fit() {
-    timeout ${FIT_TIMEOUT:-120} python3 -m benchmarks.bm_fit_step --device cuda --sizes 128,256 --views 8 \
+    timeout ${FIT_TIMEOUT:-120} python3 -m benchmarks.bm_fit_step --device cuda --sizes 128,256 --views 8 ${BACKENDS:+--backends $BACKENDS} \
         --json "$OUT/fit_step_cuda.json" 2>&1 | tee "$OUT/fit_step_cuda.md" | tail -12
 }
 
