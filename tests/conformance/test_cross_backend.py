@@ -113,6 +113,8 @@ def test_device_agrees_with_cpu_float32(backend, mode):
     fv, tex, settings = _sphere_scene(torch.float32)
     settings = settings.replace(gamma=1e-2, **mode)
     g = torch.Generator().manual_seed(3)
+    if settings.texture_type == "vertex":
+        tex = torch.rand(fv.shape[0], fv.shape[1], 3, 3, generator=g)
     upstream = torch.randn(fv.shape[0], 4, settings.height, settings.width, generator=g)
     o, gv, gt = rgba_and_grads(backend, fv, tex, settings, upstream)
     a = fv.clone().requires_grad_(True)

@@ -9,6 +9,8 @@ re-runs the forward first).
 
 from __future__ import annotations
 
+import contextlib
+
 import drjit as dr
 import torch
 
@@ -60,6 +62,15 @@ def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c:
     return pairs
 
 
+def _ieee(device: torch.device, dtype: torch.dtype):
+    """float64 on CUDA computes with IEEE division and square root: Dr.Jit's default fast-math
+    mode uses approximate ones there, which cost float64 gradients ~1e-5 relative accuracy
+    (seen on an H200: forward exact to 1e-15, gradients off by 1e-5). float32 keeps fast math."""
+    if device.type == "cuda" and dtype == torch.float64:
+        return dr.scoped_set_flag(dr.JitFlag.FastMath, False)
+    return contextlib.nullcontext()
+
+
 class _Forward:
     """One forward evaluation in Dr.Jit (optionally recording AD), kept for the backward pass."""
 
@@ -83,8 +94,9 @@ class _Forward:
             dr.enable_grad(self.fv)
         if grad_tex:
             dr.enable_grad(self.tex)
-        self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face)
-        dr.eval(*self.outs)
+        with _ieee(self.device, self.dtype):
+            self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face)
+            dr.eval(*self.outs)
         _sync_drjit(self.device)
         self.consumed = False
 
@@ -103,17 +115,18 @@ class _Forward:
             if dr.grad_enabled(out):
                 dr.set_grad(out, _to_dr(t.Float, g[k]))
                 attached.append(out)
-        if attached:
-            dr.enqueue(dr.ADMode.Backward, *attached)
-            dr.traverse(dr.ADMode.Backward)
-        self.consumed = True
         gfv = gtex = None
-        if dr.grad_enabled(self.fv):
-            gfv = dr.grad(self.fv)
-            dr.eval(gfv)
-        if dr.grad_enabled(self.tex):
-            gtex = dr.grad(self.tex)
-            dr.eval(gtex)
+        with _ieee(self.device, self.dtype):
+            if attached:
+                dr.enqueue(dr.ADMode.Backward, *attached)
+                dr.traverse(dr.ADMode.Backward)
+            if dr.grad_enabled(self.fv):
+                gfv = dr.grad(self.fv)
+                dr.eval(gfv)
+            if dr.grad_enabled(self.tex):
+                gtex = dr.grad(self.tex)
+                dr.eval(gtex)
+        self.consumed = True
         _sync_drjit(self.device)
         gfv = gfv.torch().reshape(self.shape).clone() if gfv is not None else None
         gtex = gtex.torch().reshape(self.tex_shape).clone() if gtex is not None else None
