@@ -313,7 +313,18 @@ def _add(target, value, index, active):
     dr.scatter_add(target, value, index, active, mode=SCATTER_MODE)
 
 
-def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int):
+@dataclass
+class PixelState:
+    """Per-pixel sums of a softmax forward pass, kept for the hand-written backward."""
+
+    acc: object = None  # -sum softplus(a) (prod) or sum D (sum)
+    shift: object = None  # softmax shift m
+    s0: object = None  # softmax denominator (background included)
+    rgb: tuple = ()
+
+
+def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int,
+              state: PixelState | None = None):  # fmt: skip
     """Per-pixel (r, g, b, alpha) Float arrays of length n_pixels = B*H*W.
 
     Kernels: [pass 1] alpha sum + softmax shift (max) or z-buffer depth (min); [hard RGB only]
@@ -377,6 +388,8 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         e_bg = dr.exp((c.bg_eps - shift) / c.gamma)
         s0 = sums[0] + e_bg
         rgb = tuple((sums[ch + 1] + e_bg * c.bg[ch]) / s0 for ch in range(3))
+        if state is not None:
+            state.acc, state.shift, state.s0, state.rgb = acc, shift, s0, rgb
     else:
         col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
         win = _is_winner(t, terms, pairs, zmin, fmin)

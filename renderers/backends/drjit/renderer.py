@@ -14,6 +14,7 @@ import torch
 
 from ... import binning
 from ...settings import RasterSettings
+from . import backward as HB
 from . import kernels as K
 
 _UINT32_LIMIT = 2**32 - 1
@@ -79,12 +80,20 @@ class _Forward:
         self.fv = _to_dr(t.Float, face_vertices)
         pairs = _pairs(t, face_vertices, settings, c)
         self.tex = _to_dr(t.Float, textures)
-        if grad_fv:
-            dr.enable_grad(self.fv)
-        if grad_tex:
-            dr.enable_grad(self.tex)
-        self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face)
-        dr.eval(*self.outs)
+        # the common modes get a hand-written backward (backward.py); the rest Dr.Jit's AD
+        self.hand = (grad_fv or grad_tex) and HB.supported(settings)
+        self.grad_fv, self.grad_tex = grad_fv, grad_tex
+        self.state = None
+        if self.hand:
+            self.state = K.PixelState()
+            self.pairs, self.c, self.n_faces, self.tex_per_face = pairs, c, f, tex_per_face
+        else:
+            if grad_fv:
+                dr.enable_grad(self.fv)
+            if grad_tex:
+                dr.enable_grad(self.tex)
+        self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face, self.state)
+        dr.eval(*self.outs, *([self.state.s0] if self.state is not None and self.state.s0 is not None else []))
         _sync_drjit(self.device)
         self.consumed = False
 
@@ -98,6 +107,8 @@ class _Forward:
         t = self.t
         g = grad_rgba.detach().to(self.dtype).transpose(0, 1).contiguous()  # (4, B, H, W)
         _sync_torch(self.device)
+        if self.hand:
+            return self._hand_backward(g)
         attached = []
         for k, out in enumerate(self.outs):
             if dr.grad_enabled(out):
@@ -115,6 +126,19 @@ class _Forward:
             gtex = dr.grad(self.tex)
             dr.eval(gtex)
         _sync_drjit(self.device)
+        gfv = gfv.torch().reshape(self.shape).clone() if gfv is not None else None
+        gtex = gtex.torch().reshape(self.tex_shape).clone() if gtex is not None else None
+        return gfv, gtex
+
+
+    def _hand_backward(self, g: torch.Tensor):
+        t = self.t
+        grads = [_to_dr(t.Float, g[k]) for k in range(4)]
+        gfv, gtex = HB.pair_backward(t, self.fv, self.tex, self.pairs, self.state, grads, self.settings, self.c,
+                                     self.n_faces, self.tex_per_face, self.grad_fv, self.grad_tex)  # fmt: skip
+        dr.eval(*[x for x in (gfv, gtex) if x is not None])
+        _sync_drjit(self.device)
+        # (a second backward through the same state is fine: nothing here is consumed)
         gfv = gfv.torch().reshape(self.shape).clone() if gfv is not None else None
         gtex = gtex.torch().reshape(self.tex_shape).clone() if gtex is not None else None
         return gfv, gtex

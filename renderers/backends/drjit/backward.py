@@ -1,0 +1,224 @@
+"""A hand-written backward pass of the common modes, one kernel over the pixel-face pairs.
+
+Covered (:func:`supported`): ``dist_mode="euclidean"``, ``alpha_mode`` "prod" or "sum",
+``rgb_mode="softmax"``, both texture types, either facing. Every other mode combination keeps
+Dr.Jit's reverse-mode AD (``renderer._Forward``).
+
+The forward pass (``kernels.rasterize`` without AD) leaves per-pixel sums behind
+(:class:`kernels.PixelState`: L = -sum softplus or sum D, the softmax shift m, the denominator
+S0 and the output rgb). From them and the output gradients, one small per-pixel kernel forms
+
+    ka  = dA/dL-ish factor: gA * exp(L) (prod) or gA / F (sum)
+    u_c = g_c / S0,   wv = sum_c g_c rgb_c / S0
+
+and then a single pass over the pairs recomputes each pair's terms (the same formulas as
+``kernels.pair_terms``, which follow ``renderers/backends/torch/terms.py``) and applies the chain
+rule by hand:
+
+    e = D exp((z~ - m)/gamma);  drgb_c/de = (col_c - rgb_c)/S0  ->  G = sum_c u_c col_c - wv
+    g_D = G exp(.) ;  g_z~ = G e / gamma ;  g_col_c = u_c e
+    g_a = ka D (prod) | ka D (1 - D) (sum)  +  g_D D (1 - D)
+    a = +-d2/sigma (min over three clamped segment distances), z_p = 1 / sum_k w'_k / z_k,
+    w' = clip(w, 0, 1) / max(sum, 1e-5), w = cross / clamp(area): torch's clamp/clip gradients
+    (inclusive bounds), minimum routes to the first smallest edge (ties: measure zero).
+
+The 9 corner gradients (and 3 texel / 9 corner-colour gradients) of each pair are scatter-added
+into the face arrays; pairs are face-major, so ``ReduceMode.Local`` pre-reduces within packets.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+
+from . import kernels as K
+
+
+def supported(settings) -> bool:
+    return (
+        settings.dist_mode == "euclidean"
+        and settings.alpha_mode in ("prod", "sum")
+        and settings.rgb_mode == "softmax"
+    )
+
+
+def _seg(ax, ay, bx, by, px, py):
+    """Forward of kernels._segment_d2 keeping the intermediates; returns (d2, backward)."""
+    ex, ey = bx - ax, by - ay
+    l2 = ex * ex + ey * ey
+    nonzero = l2 > 0
+    l2s = dr.select(nonzero, l2, 1.0)
+    rx, ry = px - ax, py - ay
+    num = rx * ex + ry * ey
+    traw = dr.select(nonzero, num / l2s, 0.0)
+    tt = dr.clip(traw, 0.0, 1.0)
+    dx, dy = px - (ax + tt * ex), py - (ay + tt * ey)
+    d2 = dx * dx + dy * dy
+
+    def bwd(g):
+        gdx, gdy = 2.0 * dx * g, 2.0 * dy * g
+        gax, gay = -gdx, -gdy
+        gex, gey = -tt * gdx, -tt * gdy
+        gt = -(ex * gdx + ey * gdy)
+        # clamp passes the gradient on [0, 1] (torch: inclusive); t = 0 for a zero-length edge
+        gt = dr.select(nonzero & (traw >= 0.0) & (traw <= 1.0), gt, 0.0)
+        gnum = gt / l2s
+        gl2 = -gnum * traw
+        gax -= ex * gnum
+        gay -= ey * gnum
+        gex += rx * gnum + 2.0 * ex * gl2
+        gey += ry * gnum + 2.0 * ey * gl2
+        return gax - gex, gay - gey, gex, gey
+
+    return d2, bwd
+
+
+def pixel_factors(t, st, grads, settings, n_faces: int):
+    """Per-pixel factors of the pair backward (one small kernel)."""
+    gr, gg, gb, ga = grads
+    if settings.alpha_mode == "prod":
+        ka = ga * dr.exp(st.acc)
+    else:
+        ka = ga / dr.opaque(t.Float, float(n_faces))
+    inv = 1.0 / st.s0
+    u = (gr * inv, gg * inv, gb * inv)
+    wv = (gr * st.rgb[0] + gg * st.rgb[1] + gb * st.rgb[2]) * inv
+    dr.eval(ka, *u, wv)
+    return ka, u, wv
+
+
+def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, n_faces: int, texels: int,
+                  want_fv: bool, want_tex: bool):  # fmt: skip
+    """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays."""
+    F = t.Float
+    gfv = dr.zeros(F, dr.width(fv)) if want_fv else None
+    gtex = dr.zeros(F, dr.width(tex)) if want_tex else None
+    if dr.width(pairs.bf) == 0:
+        return gfv, gtex
+    dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
+    ka, u, wv = pixel_factors(t, st, grads, settings, n_faces)
+    bf, pixel, px, py = pairs.bf, pairs.pixel, pairs.px, pairs.py
+    base = bf * 9
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = [[dr.gather(F, fv, base + (3 * k + j)) for j in range(3)] for k in range(3)]
+
+    # forward terms (kernels.pair_terms, euclidean) ------------------------------------------------
+    area = K._cross(x1 - x0, y1 - y0, x2 - x0, y2 - y0)
+    area_c = dr.select(area >= 0, dr.maximum(area, K.AREA_EPS), dr.minimum(area, -K.AREA_EPS))
+    inv_area = 1.0 / area_c
+    cr0 = K._cross(x1 - px, y1 - py, x2 - px, y2 - py)
+    cr1 = K._cross(x2 - px, y2 - py, x0 - px, y0 - py)
+    cr2 = K._cross(x0 - px, y0 - py, x1 - px, y1 - py)
+    w0, w1, w2 = cr0 / area_c, cr1 / area_c, cr2 / area_c
+    d01, b01 = _seg(x0, y0, x1, y1, px, py)
+    d12, b12 = _seg(x1, y1, x2, y2, px, py)
+    d20, b20 = _seg(x2, y2, x0, y0, px, py)
+    m01 = dr.minimum(d01, d12)
+    d2 = dr.minimum(m01, d20)
+    inside = (w0 > 0) & (w1 > 0) & (w2 > 0)
+    keep = inside | (d2 < c.thr)
+    a = dr.select(keep, dr.select(inside, d2, -d2) / c.sigma, 0.0)
+    wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
+    wsum_raw = wc0 + wc1 + wc2
+    wsum = dr.maximum(wsum_raw, K.WSUM_EPS)
+    wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
+    zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
+    inv = wn[0] * zi[0] + wn[1] * zi[1] + wn[2] * zi[2]
+    zp = 1.0 / dr.select(inv > 0, inv, 1.0)
+    ok = keep & (inv > 0) & (zp >= c.near) & (zp <= c.far)
+    if not settings.double_sided:
+        ok = ok & (area > 0)
+    dd = 1.0 / (1.0 + dr.exp(-a))  # D where kept
+    dd1 = dd * (1.0 - dd)
+
+    # alpha ---------------------------------------------------------------------------------------
+    kap = dr.gather(F, ka, pixel, keep)
+    g_a = kap * (dd if settings.alpha_mode == "prod" else dd1)
+
+    # softmax RGB ---------------------------------------------------------------------------------
+    zt = (c.far - zp) / c.depth_range
+    m = dr.gather(F, st.shift, pixel, ok)
+    ex = dr.exp(dr.select(ok, (zt - m) / c.gamma, 0.0))
+    e = dd * ex
+    if settings.texture_type == "vertex":
+        cols = [[dr.gather(F, tex, base + (3 * k + ch), ok) for ch in range(3)] for k in range(3)]
+        col = [wn[0] * cols[0][ch] + wn[1] * cols[1][ch] + wn[2] * cols[2][ch] for ch in range(3)]
+    else:
+        r = c.texels
+        rm1 = r - 1.0
+        i = dr.clip(dr.floor(wn[0] * r), 0.0, rm1)
+        j = dr.clip(dr.floor(wn[1] * r), 0.0, rm1)
+        lower = (rm1 - i - j) <= wn[2] * r
+        tbase = (bf * texels + t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))) * 3
+        col = [dr.gather(F, tex, tbase + ch, ok) for ch in range(3)]
+    uu = [dr.gather(F, u[ch], pixel, ok) for ch in range(3)]
+    big_g = dr.select(ok, uu[0] * col[0] + uu[1] * col[1] + uu[2] * col[2] - dr.gather(F, wv, pixel, ok), 0.0)
+    g_a = dr.select(keep, g_a + big_g * ex * dd1, 0.0)
+    g_zp = -big_g * e / (c.gamma * c.depth_range)
+
+    if want_tex:
+        gcol = [uu[ch] * e for ch in range(3)]
+        if settings.texture_type == "vertex":
+            for k in range(3):
+                for ch in range(3):
+                    K._add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), ok)
+        else:
+            for ch in range(3):
+                K._add(gtex, gcol[ch], tbase + ch, ok)
+    if not want_fv:
+        return gfv, gtex
+
+    # coverage: a = +-d2 / sigma, d2 = min of the three edges -----------------------------------
+    g_d2 = dr.select(inside, g_a, -g_a) / c.sigma
+    first01 = d01 <= d12
+    to01 = m01 <= d20
+    g01 = dr.select(to01 & first01, g_d2, 0.0)
+    g12 = dr.select(to01 & ~first01, g_d2, 0.0)
+    g20 = dr.select(to01, 0.0, g_d2)
+    a01, a12, a20 = b01(g01), b12(g12), b20(g20)
+    gx0 = a01[0] + a20[2]
+    gy0 = a01[1] + a20[3]
+    gx1 = a01[2] + a12[0]
+    gy1 = a01[3] + a12[1]
+    gx2 = a12[2] + a20[0]
+    gy2 = a12[3] + a20[1]
+
+    # depth: zp = 1 / sum wn_k / z_k --------------------------------------------------------------
+    g_inv = dr.select(ok, -g_zp * zp * zp, 0.0)
+    g_wn = [g_inv * zi[k] for k in range(3)]
+    gz = [-g_inv * wn[k] * zi[k] * zi[k] for k in range(3)]
+    if settings.texture_type == "vertex":
+        for k in range(3):
+            g_wn[k] += uu[0] * e * cols[k][0] + uu[1] * e * cols[k][1] + uu[2] * e * cols[k][2]
+    # w' = clip(w) / max(sum, eps); clip passes on [0, 1]; w = cross / area_c
+    inv_s = 1.0 / wsum
+    corr = dr.select(wsum_raw >= K.WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
+    ws = (w0, w1, w2)
+    g_w = [dr.select((ws[k] >= 0.0) & (ws[k] <= 1.0), g_wn[k] * inv_s - corr, 0.0) for k in range(3)]
+    gc = [g_w[k] * inv_area for k in range(3)]
+    g_area = dr.select((area >= K.AREA_EPS) | (area <= -K.AREA_EPS),
+                       -(g_w[0] * w0 + g_w[1] * w1 + g_w[2] * w2) * inv_area, 0.0)  # fmt: skip
+    # area = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)
+    gx0 += g_area * (y1 - y2)
+    gy0 += g_area * (x2 - x1)
+    gx1 += g_area * (y2 - y0)
+    gy1 += g_area * (x0 - x2)
+    gx2 += g_area * (y0 - y1)
+    gy2 += g_area * (x1 - x0)
+    # cross_0 = (x1-p)(y2-q) - (x2-p)(y1-q)
+    gx1 += gc[0] * (y2 - py)
+    gy2 += gc[0] * (x1 - px)
+    gx2 -= gc[0] * (y1 - py)
+    gy1 -= gc[0] * (x2 - px)
+    # cross_1 = (x2-p)(y0-q) - (x0-p)(y2-q)
+    gx2 += gc[1] * (y0 - py)
+    gy0 += gc[1] * (x2 - px)
+    gx0 -= gc[1] * (y2 - py)
+    gy2 -= gc[1] * (x0 - px)
+    # cross_2 = (x0-p)(y1-q) - (x1-p)(y0-q)
+    gx0 += gc[2] * (y1 - py)
+    gy1 += gc[2] * (x0 - px)
+    gx1 -= gc[2] * (y0 - py)
+    gy0 -= gc[2] * (x1 - px)
+    g = (gx0, gy0, gz[0], gx1, gy1, gz[1], gx2, gy2, gz[2])
+    for k in range(9):
+        K._add(gfv, g[k], base + k, keep)
+    return gfv, gtex
