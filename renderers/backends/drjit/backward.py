@@ -159,10 +159,10 @@ def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, 
         if settings.texture_type == "vertex":
             for k in range(3):
                 for ch in range(3):
-                    K._add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), ok)
+                    K._add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), ok, K.SCATTER_MODE)
         else:
             for ch in range(3):
-                K._add(gtex, gcol[ch], tbase + ch, ok)
+                K._add(gtex, gcol[ch], tbase + ch, ok, K.SCATTER_MODE)
     if not want_fv:
         return gfv, gtex
 
@@ -220,5 +220,5 @@ def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, 
     gy0 -= gc[2] * (x1 - px)
     g = (gx0, gy0, gz[0], gx1, gy1, gz[1], gx2, gy2, gz[2])
     for k in range(9):
-        K._add(gfv, g[k], base + k, keep)
+        K._add(gfv, g[k], base + k, keep, K.SCATTER_MODE)
     return gfv, gtex

@@ -31,6 +31,9 @@ WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5), as in ter
 # Per-pixel sums: atomics with in-packet pre-reduction. (The LLVM default for small targets,
 # ReduceMode.Expand, evaluates every scatter in a kernel of its own.)
 SCATTER_MODE = dr.ReduceMode.Local
+# Per-pixel targets of the forward passes: one private copy of the target per thread, merged
+# afterwards (no atomics; pairs of one face hit distinct pixels, so Local has nothing to reduce).
+PIXEL_MODE = dr.ReduceMode.Expand
 
 
 @dataclass
@@ -299,18 +302,30 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
     return tuple(dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE) for ch in range(3))
 
 
+def _padded(n: int) -> int:
+    """Per-pixel scatter targets are allocated with a power-of-two size: ReduceMode.Expand bakes
+    the target size into the kernel, so this bounds the kernels per pass to one per size class."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def _crop(t: Types, x, n: int):
+    """The first n entries of a (padded) per-pixel array (a gather fused into its consumers)."""
+    return x if dr.width(x) == n else dr.gather(type(x), x, dr.arange(t.UInt32, n))
+
+
 def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
     """``count`` evaluated per-pixel arrays filled with ``value``. Allocating (evaluating) every
     scatter target *before* the scatters lets Dr.Jit fuse all scatters of one pass into one
     kernel; a target created between scatters would flush the queue and split it."""
     kind = kind or t.Float
+    n = _padded(n)
     out = [dr.full(kind, value, n) for _ in range(count)]
     dr.make_opaque(*out)
     return out
 
 
-def _add(target, value, index, active):
-    dr.scatter_add(target, value, index, active, mode=SCATTER_MODE)
+def _add(target, value, index, active, mode=None):
+    dr.scatter_add(target, value, index, active, mode=PIXEL_MODE if mode is None else mode)
 
 
 @dataclass
@@ -318,7 +333,7 @@ class PixelState:
     """Per-pixel sums of a softmax forward pass, kept for the hand-written backward."""
 
     acc: object = None  # -sum softplus(a) (prod) or sum D (sum)
-    shift: object = None  # softmax shift m
+    shift: object = None  # softmax shift m (padded, see _padded)
     s0: object = None  # softmax denominator (background included)
     rgb: tuple = ()
 
@@ -352,11 +367,12 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
     if softmax:
         zt = (c.far - terms.zp) / c.depth_range
         (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
-        dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=SCATTER_MODE)
+        dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=PIXEL_MODE)
         rgb_ok = t.UInt32(terms.rgb_ok)  # (a Bool output makes this kernel much slower)
         dr.eval(acc, shift, rgb_ok)
     else:
         zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
+    acc = _crop(t, acc, n_pixels)
     if amode == "prod" and dmode != "hard":
         alpha = 1.0 - dr.exp(acc)
     elif amode == "sum":
@@ -385,11 +401,13 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
             for ch in range(3):
                 _add(sums[ch + 1], e * col[ch], pixel2, ok)
         dr.eval(*sums)
+        sums = [_crop(t, x, n_pixels) for x in sums]
+        shift_p, shift = shift, _crop(t, shift, n_pixels)
         e_bg = dr.exp((c.bg_eps - shift) / c.gamma)
         s0 = sums[0] + e_bg
         rgb = tuple((sums[ch + 1] + e_bg * c.bg[ch]) / s0 for ch in range(3))
         if state is not None:
-            state.acc, state.shift, state.s0, state.rgb = acc, shift, s0, rgb
+            state.acc, state.shift, state.s0, state.rgb = acc, shift_p, s0, rgb
     else:
         col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
         win = _is_winner(t, terms, pairs, zmin, fmin)
@@ -397,6 +415,7 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         for ch in range(3):
             _add(sums[ch], col[ch], pixel, win)
         dr.eval(*sums)
+        sums = [_crop(t, x, n_pixels) for x in sums]
         rgb = tuple(dr.select(has, sums[ch], c.bg[ch]) for ch in range(3))
     return rgb + (alpha,)
 
@@ -408,11 +427,12 @@ def zbuffer(t: Types, terms: Terms, pairs: Pairs, n_pixels: int, extra=None):
     zd = dr.detach(terms.zp)
     (zmin,) = _targets(t, n_pixels, 1, float("inf"))
     (fmin,) = _targets(t, n_pixels, 1, 0xFFFFFFFF, t.UInt32)
-    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=SCATTER_MODE)
+    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=PIXEL_MODE)
     dr.eval(zmin, *([extra] if extra is not None else []))
     at_min = cand & (zd == dr.gather(t.Float, zmin, pairs.pixel))
-    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=SCATTER_MODE)
+    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=PIXEL_MODE)
     dr.eval(fmin)
+    zmin, fmin = _crop(t, zmin, n_pixels), _crop(t, fmin, n_pixels)
     has = fmin != 0xFFFFFFFF
     return zmin, fmin, has
 
