@@ -88,7 +88,11 @@ def pixel_factors(t, st, grads, settings, n_faces: int):
 
 def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, n_faces: int, texels: int,
                   want_fv: bool, want_tex: bool):  # fmt: skip
-    """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays."""
+    """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays.
+
+    Two kernels: the pairs that reach RGB (``st.sel_rgb``: the full chain) and those kept for
+    alpha only (``st.sel_alpha``: coverage only, no depth / colour / barycentric terms). The
+    forward pass's classification is reused as is (no test is repeated here)."""
     F = t.Float
     gfv = dr.zeros(F, dr.width(fv)) if want_fv else None
     gtex = dr.zeros(F, dr.width(tex)) if want_tex else None
@@ -96,50 +100,88 @@ def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, 
         return gfv, gtex
     dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
     ka, u, wv = pixel_factors(t, st, grads, settings, n_faces)
-    bf, pixel, px, py = pairs.bf, pairs.pixel, pairs.px, pairs.py
-    base = bf * 9
-    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = [[dr.gather(F, fv, base + (3 * k + j)) for j in range(3)] for k in range(3)]
+    if want_fv and dr.width(st.sel_alpha) > 0:
+        _alpha_pairs(t, fv, gfv, _subset(t, pairs, st.sel_alpha), ka, settings, c)
+        dr.eval(gfv)
+    if dr.width(st.sel_rgb) > 0:
+        _rgb_pairs(t, fv, tex, gfv, gtex, _subset(t, pairs, st.sel_rgb), st, ka, u, wv, settings, c, texels)
+    return gfv, gtex
 
-    # forward terms (kernels.pair_terms, euclidean) ------------------------------------------------
+
+def _subset(t, pairs: K.Pairs, sel):
+    return K.Pairs(*(dr.gather(type(x), x, sel) for x in (pairs.bf, pairs.pixel, pairs.px, pairs.py)))
+
+
+def _corners(t, fv, base):
+    return [[dr.gather(t.Float, fv, base + (3 * k + j)) for j in range(3)] for k in range(3)]
+
+
+def _coverage(x0, y0, x1, y1, x2, y2, px, py, c):
+    """Barycentrics, inside, d2 and the backward of d2 -> (area, area_c, w, inside, d2, d2_bwd)."""
     area = K._cross(x1 - x0, y1 - y0, x2 - x0, y2 - y0)
     area_c = dr.select(area >= 0, dr.maximum(area, K.AREA_EPS), dr.minimum(area, -K.AREA_EPS))
-    inv_area = 1.0 / area_c
-    cr0 = K._cross(x1 - px, y1 - py, x2 - px, y2 - py)
-    cr1 = K._cross(x2 - px, y2 - py, x0 - px, y0 - py)
-    cr2 = K._cross(x0 - px, y0 - py, x1 - px, y1 - py)
-    w0, w1, w2 = cr0 / area_c, cr1 / area_c, cr2 / area_c
+    w0 = K._cross(x1 - px, y1 - py, x2 - px, y2 - py) / area_c
+    w1 = K._cross(x2 - px, y2 - py, x0 - px, y0 - py) / area_c
+    w2 = K._cross(x0 - px, y0 - py, x1 - px, y1 - py) / area_c
     d01, b01 = _seg(x0, y0, x1, y1, px, py)
     d12, b12 = _seg(x1, y1, x2, y2, px, py)
     d20, b20 = _seg(x2, y2, x0, y0, px, py)
     m01 = dr.minimum(d01, d12)
     d2 = dr.minimum(m01, d20)
     inside = (w0 > 0) & (w1 > 0) & (w2 > 0)
-    keep = inside | (d2 < c.thr)
-    a = dr.select(keep, dr.select(inside, d2, -d2) / c.sigma, 0.0)
+
+    def d2_bwd(g_d2):
+        """-> (gx0, gy0, gx1, gy1, gx2, gy2); the minimum routes to the first smallest edge."""
+        first01 = d01 <= d12
+        to01 = m01 <= d20
+        a01 = b01(dr.select(to01 & first01, g_d2, 0.0))
+        a12 = b12(dr.select(to01 & ~first01, g_d2, 0.0))
+        a20 = b20(dr.select(to01, 0.0, g_d2))
+        return (a01[0] + a20[2], a01[1] + a20[3], a01[2] + a12[0], a01[3] + a12[1], a12[2] + a20[0], a12[3] + a20[1])
+
+    return area, area_c, (w0, w1, w2), inside, d2, d2_bwd
+
+
+def _alpha_pairs(t, fv, gfv, p: K.Pairs, ka, settings, c):
+    """Pairs kept for alpha only: g_a = ka D (prod) | ka D (1 - D) (sum) through a = +-d2/sigma."""
+    base = p.bf * 9
+    (x0, y0, _), (x1, y1, _), (x2, y2, _) = _corners(t, fv, base)
+    _, _, _, inside, d2, d2_bwd = _coverage(x0, y0, x1, y1, x2, y2, p.px, p.py, c)
+    a = dr.select(inside, d2, -d2) / c.sigma
+    dd = 1.0 / (1.0 + dr.exp(-a))
+    g_a = dr.gather(t.Float, ka, p.pixel) * (dd if settings.alpha_mode == "prod" else dd * (1.0 - dd))
+    g = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
+    for k, off in enumerate((0, 1, 3, 4, 6, 7)):
+        K._add(gfv, g[k], base + off, True, K.SCATTER_MODE)
+
+
+def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, texels):
+    """Pairs that reach RGB: alpha and the softmax through coverage, depth and colour."""
+    F = t.Float
+    bf, pixel, px, py = p.bf, p.pixel, p.px, p.py
+    base = bf * 9
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = _corners(t, fv, base)
+    area, area_c, (w0, w1, w2), inside, d2, d2_bwd = _coverage(x0, y0, x1, y1, x2, y2, px, py, c)
+    inv_area = 1.0 / area_c
+    a = dr.select(inside, d2, -d2) / c.sigma
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
     wsum_raw = wc0 + wc1 + wc2
     wsum = dr.maximum(wsum_raw, K.WSUM_EPS)
+    inv_s = 1.0 / wsum
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
     zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
-    inv = wn[0] * zi[0] + wn[1] * zi[1] + wn[2] * zi[2]
-    zp = 1.0 / dr.select(inv > 0, inv, 1.0)
-    ok = keep & (inv > 0) & (zp >= c.near) & (zp <= c.far)
-    if not settings.double_sided:
-        ok = ok & (area > 0)
-    dd = 1.0 / (1.0 + dr.exp(-a))  # D where kept
+    zp = 1.0 / (wn[0] / z0 + wn[1] / z1 + wn[2] / z2)
+    dd = 1.0 / (1.0 + dr.exp(-a))
     dd1 = dd * (1.0 - dd)
 
-    # alpha ---------------------------------------------------------------------------------------
-    kap = dr.gather(F, ka, pixel, keep)
-    g_a = kap * (dd if settings.alpha_mode == "prod" else dd1)
-
-    # softmax RGB ---------------------------------------------------------------------------------
+    # alpha
+    g_a = dr.gather(F, ka, pixel) * (dd if settings.alpha_mode == "prod" else dd1)
+    # softmax RGB
     zt = (c.far - zp) / c.depth_range
-    m = dr.gather(F, st.shift, pixel, ok)
-    ex = dr.exp(dr.select(ok, (zt - m) / c.gamma, 0.0))
+    ex = dr.exp((zt - dr.gather(F, st.shift, pixel)) / c.gamma)
     e = dd * ex
     if settings.texture_type == "vertex":
-        cols = [[dr.gather(F, tex, base + (3 * k + ch), ok) for ch in range(3)] for k in range(3)]
+        cols = [[dr.gather(F, tex, base + (3 * k + ch)) for ch in range(3)] for k in range(3)]
         col = [wn[0] * cols[0][ch] + wn[1] * cols[1][ch] + wn[2] * cols[2][ch] for ch in range(3)]
     else:
         r = c.texels
@@ -148,48 +190,34 @@ def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, 
         j = dr.clip(dr.floor(wn[1] * r), 0.0, rm1)
         lower = (rm1 - i - j) <= wn[2] * r
         tbase = (bf * texels + t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))) * 3
-        col = [dr.gather(F, tex, tbase + ch, ok) for ch in range(3)]
-    uu = [dr.gather(F, u[ch], pixel, ok) for ch in range(3)]
-    big_g = dr.select(ok, uu[0] * col[0] + uu[1] * col[1] + uu[2] * col[2] - dr.gather(F, wv, pixel, ok), 0.0)
-    g_a = dr.select(keep, g_a + big_g * ex * dd1, 0.0)
+        col = [dr.gather(F, tex, tbase + ch) for ch in range(3)]
+    uu = [dr.gather(F, u[ch], pixel) for ch in range(3)]
+    big_g = uu[0] * col[0] + uu[1] * col[1] + uu[2] * col[2] - dr.gather(F, wv, pixel)
+    g_a = g_a + big_g * ex * dd1
     g_zp = -big_g * e / (c.gamma * c.depth_range)
+    gcol = [uu[ch] * e for ch in range(3)]
 
-    if want_tex:
-        gcol = [uu[ch] * e for ch in range(3)]
+    if gtex is not None:
         if settings.texture_type == "vertex":
             for k in range(3):
                 for ch in range(3):
-                    K._add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), ok, K.SCATTER_MODE)
+                    K._add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), True, K.SCATTER_MODE)
         else:
             for ch in range(3):
-                K._add(gtex, gcol[ch], tbase + ch, ok, K.SCATTER_MODE)
-    if not want_fv:
-        return gfv, gtex
+                K._add(gtex, gcol[ch], tbase + ch, True, K.SCATTER_MODE)
+    if gfv is None:
+        return
 
-    # coverage: a = +-d2 / sigma, d2 = min of the three edges -----------------------------------
-    g_d2 = dr.select(inside, g_a, -g_a) / c.sigma
-    first01 = d01 <= d12
-    to01 = m01 <= d20
-    g01 = dr.select(to01 & first01, g_d2, 0.0)
-    g12 = dr.select(to01 & ~first01, g_d2, 0.0)
-    g20 = dr.select(to01, 0.0, g_d2)
-    a01, a12, a20 = b01(g01), b12(g12), b20(g20)
-    gx0 = a01[0] + a20[2]
-    gy0 = a01[1] + a20[3]
-    gx1 = a01[2] + a12[0]
-    gy1 = a01[3] + a12[1]
-    gx2 = a12[2] + a20[0]
-    gy2 = a12[3] + a20[1]
-
-    # depth: zp = 1 / sum wn_k / z_k --------------------------------------------------------------
-    g_inv = dr.select(ok, -g_zp * zp * zp, 0.0)
+    # coverage: a = +-d2 / sigma
+    gx0, gy0, gx1, gy1, gx2, gy2 = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
+    # depth: zp = 1 / sum wn_k / z_k
+    g_inv = -g_zp * zp * zp
     g_wn = [g_inv * zi[k] for k in range(3)]
     gz = [-g_inv * wn[k] * zi[k] * zi[k] for k in range(3)]
     if settings.texture_type == "vertex":
         for k in range(3):
-            g_wn[k] += uu[0] * e * cols[k][0] + uu[1] * e * cols[k][1] + uu[2] * e * cols[k][2]
+            g_wn[k] += gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2]
     # w' = clip(w) / max(sum, eps); clip passes on [0, 1]; w = cross / area_c
-    inv_s = 1.0 / wsum
     corr = dr.select(wsum_raw >= K.WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
     ws = (w0, w1, w2)
     g_w = [dr.select((ws[k] >= 0.0) & (ws[k] <= 1.0), g_wn[k] * inv_s - corr, 0.0) for k in range(3)]
@@ -220,5 +248,4 @@ def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, 
     gy0 -= gc[2] * (x1 - px)
     g = (gx0, gy0, gz[0], gx1, gy1, gz[1], gx2, gy2, gz[2])
     for k in range(9):
-        K._add(gfv, g[k], base + k, keep, K.SCATTER_MODE)
-    return gfv, gtex
+        K._add(gfv, g[k], base + k, True, K.SCATTER_MODE)

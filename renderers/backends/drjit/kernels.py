@@ -336,6 +336,8 @@ class PixelState:
     shift: object = None  # softmax shift m (padded, see _padded)
     s0: object = None  # softmax denominator (background included)
     rgb: tuple = ()
+    sel_rgb: object = None  # indices of the pairs that reach RGB
+    sel_alpha: object = None  # indices of the pairs kept for alpha only
 
 
 def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int,
@@ -368,8 +370,10 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         zt = (c.far - terms.zp) / c.depth_range
         (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
         dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=PIXEL_MODE)
-        rgb_ok = t.UInt32(terms.rgb_ok)  # (a Bool output makes this kernel much slower)
-        dr.eval(acc, shift, rgb_ok)
+        # per pair: 2 reaches RGB, 1 kept for alpha only, 0 skipped (a Bool output makes this
+        # kernel much slower)
+        code = dr.select(terms.rgb_ok, t.UInt32(2), dr.select(terms.keep, t.UInt32(1), t.UInt32(0)))
+        dr.eval(acc, shift, code)
     else:
         zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
     acc = _crop(t, acc, n_pixels)
@@ -385,7 +389,9 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         # only the pairs that reach RGB (about half of them on a closed mesh: back faces drop out),
         # recomputed from the face arrays so that AD sees a second, smaller graph
         sums = _targets(t, n_pixels, 4)
-        sel = dr.compress(rgb_ok != 0)
+        sel = dr.compress(code == 2)
+        if state is not None:
+            state.sel_rgb, state.sel_alpha = sel, dr.compress(code == 1)
         if dr.width(sel) > 0:
             bf2, pixel2 = dr.gather(t.UInt32, pairs.bf, sel), dr.gather(t.UInt32, pixel, sel)
             v2 = gather_face(t, fv, bf2)
