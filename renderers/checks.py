@@ -47,6 +47,10 @@ def check_shape(x: torch.Tensor, name: str, pattern: tuple, dims: dict | None = 
 
 
 def check_finite(x: torch.Tensor, name: str) -> None:
+    # fast path: the sum is finite iff no element is NaN or +-inf (a finite sum can't hide one;
+    # an overflowing sum of finite values falls through to the exact test)
+    if x.numel() and bool(torch.isfinite(x.detach().sum())):
+        return
     if not bool(torch.isfinite(x).all()):
         bad = (~torch.isfinite(x)).nonzero()[0].tolist()
         kind = "NaN" if bool(torch.isnan(x).any()) else "Inf"

@@ -138,9 +138,10 @@ class _Forward:
                                      self.n_faces, self.tex_per_face, self.grad_fv, self.grad_tex)  # fmt: skip
         dr.eval(*[x for x in (gfv, gtex) if x is not None])
         _sync_drjit(self.device)
-        # (a second backward through the same state is fine: nothing here is consumed)
-        gfv = gfv.torch().reshape(self.shape).clone() if gfv is not None else None
-        gtex = gtex.torch().reshape(self.tex_shape).clone() if gtex is not None else None
+        # (a second backward through the same state is fine: nothing here is consumed). The
+        # gradients are fresh arrays that only the returned tensors reference: no copy needed
+        gfv = gfv.torch().reshape(self.shape) if gfv is not None else None
+        gtex = gtex.torch().reshape(self.tex_shape) if gtex is not None else None
         return gfv, gtex
 
 
