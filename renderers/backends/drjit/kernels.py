@@ -291,6 +291,12 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
             + wn[2] * dr.gather(t.Float, tex, base + (6 + ch), mode=SCATTER_MODE)
             for ch in range(3)
         )
+    base = texel_base(t, bf, wn, texels, c)
+    return tuple(dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE) for ch in range(3))
+
+
+def texel_base(t: Types, bf, wn, texels: int, c: Consts):
+    """Flat index of the red channel of each pair's surface texel (terms.texel_index)."""
     wd = [dr.detach(w) for w in wn]
     r = c.texels
     rm1 = r - 1.0
@@ -298,8 +304,7 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
     j = dr.clip(dr.floor(wd[1] * r), 0.0, rm1)
     lower = (rm1 - i - j) <= wd[2] * r
     idx = t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))
-    base = (bf * texels + idx) * 3
-    return tuple(dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE) for ch in range(3))
+    return (bf * texels + idx) * 3
 
 
 def _padded(n: int) -> int:
@@ -373,7 +378,17 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         # per pair: 2 reaches RGB, 1 kept for alpha only, 0 skipped (a Bool output makes this
         # kernel much slower)
         code = dr.select(terms.rgb_ok, t.UInt32(2), dr.select(terms.keep, t.UInt32(1), t.UInt32(0)))
-        dr.eval(acc, shift, code)
+        # without AD, pass 1 keeps what pass 2 needs per pair (D, z~ and the colour key) instead
+        # of pass 2 recomputing the pair's terms
+        keep_terms = not (dr.grad_enabled(fv) or dr.grad_enabled(tex))
+        kept = []
+        if keep_terms:
+            kept = [dr.detach(d), dr.detach(zt)]
+            if settings.texture_type == "vertex":
+                kept += [dr.detach(w) for w in terms.wn]
+            else:
+                kept.append(texel_base(t, pairs.bf, terms.wn, texels, c))
+        dr.eval(acc, shift, code, *kept)
     else:
         zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
     acc = _crop(t, acc, n_pixels)
@@ -392,7 +407,21 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         sel = dr.compress(code == 2)
         if state is not None:
             state.sel_rgb, state.sel_alpha = sel, dr.compress(code == 1)
-        if dr.width(sel) > 0:
+        if dr.width(sel) > 0 and kept:
+            pixel2 = dr.gather(t.UInt32, pixel, sel)
+            d2, zt2 = dr.gather(t.Float, kept[0], sel), dr.gather(t.Float, kept[1], sel)
+            if settings.texture_type == "vertex":
+                base = dr.gather(t.UInt32, pairs.bf, sel) * 9
+                wn2 = [dr.gather(t.Float, w, sel) for w in kept[2:5]]
+                col = [sum(wn2[k] * dr.gather(t.Float, tex, base + (3 * k + ch)) for k in range(3)) for ch in range(3)]
+            else:
+                base = dr.gather(t.UInt32, kept[2], sel)
+                col = [dr.gather(t.Float, tex, base + ch) for ch in range(3)]
+            e = d2 * dr.exp((zt2 - dr.gather(t.Float, shift, pixel2)) / c.gamma)
+            _add(sums[0], e, pixel2, True)
+            for ch in range(3):
+                _add(sums[ch + 1], e * col[ch], pixel2, True)
+        elif dr.width(sel) > 0:
             bf2, pixel2 = dr.gather(t.UInt32, pairs.bf, sel), dr.gather(t.UInt32, pixel, sel)
             v2 = gather_face(t, fv, bf2)
             terms2 = pair_terms(t, v2, dr.gather(t.Float, pairs.px, sel), dr.gather(t.Float, pairs.py, sel), c, settings)
