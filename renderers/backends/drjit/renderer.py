@@ -1,10 +1,13 @@
 """Torch <-> Dr.Jit glue of the "drjit" backend: the Renderer object and its autograd Function.
 
 Tensors cross the boundary through DLPack without copies (CPU tensors to ``drjit.llvm.ad``
-arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). The forward pass records
-Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward pass sets
-the output gradients on it and traverses it once (a second backward through the same graph
-re-runs the forward first).
+arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). For the common modes
+(``backward.supported``: euclidean distance, prod/sum alpha, softmax RGB, either texture type)
+the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and the backward
+pass is the hand-written pair kernels of ``backward.py``. For the other modes the forward pass
+records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward
+pass sets the output gradients on it and traverses it once (a second backward through the same
+graph re-runs the forward first).
 """
 
 from __future__ import annotations
