@@ -31,6 +31,9 @@ WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5), as in ter
 # Per-pixel sums: atomics with in-packet pre-reduction. (The LLVM default for small targets,
 # ReduceMode.Expand, evaluates every scatter in a kernel of its own.)
 SCATTER_MODE = dr.ReduceMode.Local
+# Per-pixel targets of the forward passes: one private copy of the target per thread, merged
+# afterwards (no atomics; pairs of one face hit distinct pixels, so Local has nothing to reduce).
+PIXEL_MODE = dr.ReduceMode.Expand
 
 
 @dataclass
@@ -288,6 +291,12 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
             + wn[2] * dr.gather(t.Float, tex, base + (6 + ch), mode=SCATTER_MODE)
             for ch in range(3)
         )
+    base = texel_base(t, bf, wn, texels, c)
+    return tuple(dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE) for ch in range(3))
+
+
+def texel_base(t: Types, bf, wn, texels: int, c: Consts):
+    """Flat index of the red channel of each pair's surface texel (terms.texel_index)."""
     wd = [dr.detach(w) for w in wn]
     r = c.texels
     rm1 = r - 1.0
@@ -295,8 +304,18 @@ def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):
     j = dr.clip(dr.floor(wd[1] * r), 0.0, rm1)
     lower = (rm1 - i - j) <= wd[2] * r
     idx = t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))
-    base = (bf * texels + idx) * 3
-    return tuple(dr.gather(t.Float, tex, base + ch, mode=SCATTER_MODE) for ch in range(3))
+    return (bf * texels + idx) * 3
+
+
+def _padded(n: int) -> int:
+    """Per-pixel scatter targets are allocated with a power-of-two size: ReduceMode.Expand bakes
+    the target size into the kernel, so this bounds the kernels per pass to one per size class."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def _crop(t: Types, x, n: int):
+    """The first n entries of a (padded) per-pixel array (a gather fused into its consumers)."""
+    return x if dr.width(x) == n else dr.gather(type(x), x, dr.arange(t.UInt32, n))
 
 
 def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
@@ -304,16 +323,30 @@ def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
     scatter target *before* the scatters lets Dr.Jit fuse all scatters of one pass into one
     kernel; a target created between scatters would flush the queue and split it."""
     kind = kind or t.Float
+    n = _padded(n)
     out = [dr.full(kind, value, n) for _ in range(count)]
     dr.make_opaque(*out)
     return out
 
 
-def _add(target, value, index, active):
-    dr.scatter_add(target, value, index, active, mode=SCATTER_MODE)
+def _add(target, value, index, active, mode=None):
+    dr.scatter_add(target, value, index, active, mode=PIXEL_MODE if mode is None else mode)
 
 
-def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int):
+@dataclass
+class PixelState:
+    """Per-pixel sums of a softmax forward pass, kept for the hand-written backward."""
+
+    acc: object = None  # -sum softplus(a) (prod) or sum D (sum)
+    shift: object = None  # softmax shift m (padded, see _padded)
+    s0: object = None  # softmax denominator (background included)
+    rgb: tuple = ()
+    sel_rgb: object = None  # indices of the pairs that reach RGB
+    sel_alpha: object = None  # indices of the pairs kept for alpha only
+
+
+def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: int, n_faces: int, texels: int,
+              state: PixelState | None = None):  # fmt: skip
     """Per-pixel (r, g, b, alpha) Float arrays of length n_pixels = B*H*W.
 
     Kernels: [pass 1] alpha sum + softmax shift (max) or z-buffer depth (min); [hard RGB only]
@@ -341,11 +374,24 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
     if softmax:
         zt = (c.far - terms.zp) / c.depth_range
         (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
-        dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=SCATTER_MODE)
-        rgb_ok = t.UInt32(terms.rgb_ok)  # (a Bool output makes this kernel much slower)
-        dr.eval(acc, shift, rgb_ok)
+        dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pixel, terms.rgb_ok, mode=PIXEL_MODE)
+        # per pair: 2 reaches RGB, 1 kept for alpha only, 0 skipped (a Bool output makes this
+        # kernel much slower)
+        code = dr.select(terms.rgb_ok, t.UInt32(2), dr.select(terms.keep, t.UInt32(1), t.UInt32(0)))
+        # without AD, pass 1 keeps what pass 2 needs per pair (D, z~ and the colour key) instead
+        # of pass 2 recomputing the pair's terms
+        keep_terms = not (dr.grad_enabled(fv) or dr.grad_enabled(tex))
+        kept = []
+        if keep_terms:
+            kept = [dr.detach(d), dr.detach(zt)]
+            if settings.texture_type == "vertex":
+                kept += [dr.detach(w) for w in terms.wn]
+            else:
+                kept.append(texel_base(t, pairs.bf, terms.wn, texels, c))
+        dr.eval(acc, shift, code, *kept)
     else:
         zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
+    acc = _crop(t, acc, n_pixels)
     if amode == "prod" and dmode != "hard":
         alpha = 1.0 - dr.exp(acc)
     elif amode == "sum":
@@ -358,8 +404,24 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         # only the pairs that reach RGB (about half of them on a closed mesh: back faces drop out),
         # recomputed from the face arrays so that AD sees a second, smaller graph
         sums = _targets(t, n_pixels, 4)
-        sel = dr.compress(rgb_ok != 0)
-        if dr.width(sel) > 0:
+        sel = dr.compress(code == 2)
+        if state is not None:
+            state.sel_rgb, state.sel_alpha = sel, dr.compress(code == 1)
+        if dr.width(sel) > 0 and kept:
+            pixel2 = dr.gather(t.UInt32, pixel, sel)
+            d2, zt2 = dr.gather(t.Float, kept[0], sel), dr.gather(t.Float, kept[1], sel)
+            if settings.texture_type == "vertex":
+                base = dr.gather(t.UInt32, pairs.bf, sel) * 9
+                wn2 = [dr.gather(t.Float, w, sel) for w in kept[2:5]]
+                col = [sum(wn2[k] * dr.gather(t.Float, tex, base + (3 * k + ch)) for k in range(3)) for ch in range(3)]
+            else:
+                base = dr.gather(t.UInt32, kept[2], sel)
+                col = [dr.gather(t.Float, tex, base + ch) for ch in range(3)]
+            e = d2 * dr.exp((zt2 - dr.gather(t.Float, shift, pixel2)) / c.gamma)
+            _add(sums[0], e, pixel2, True)
+            for ch in range(3):
+                _add(sums[ch + 1], e * col[ch], pixel2, True)
+        elif dr.width(sel) > 0:
             bf2, pixel2 = dr.gather(t.UInt32, pairs.bf, sel), dr.gather(t.UInt32, pixel, sel)
             v2 = gather_face(t, fv, bf2)
             terms2 = pair_terms(t, v2, dr.gather(t.Float, pairs.px, sel), dr.gather(t.Float, pairs.py, sel), c, settings)
@@ -374,9 +436,13 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
             for ch in range(3):
                 _add(sums[ch + 1], e * col[ch], pixel2, ok)
         dr.eval(*sums)
+        sums = [_crop(t, x, n_pixels) for x in sums]
+        shift_p, shift = shift, _crop(t, shift, n_pixels)
         e_bg = dr.exp((c.bg_eps - shift) / c.gamma)
         s0 = sums[0] + e_bg
         rgb = tuple((sums[ch + 1] + e_bg * c.bg[ch]) / s0 for ch in range(3))
+        if state is not None:
+            state.acc, state.shift, state.s0, state.rgb = acc, shift_p, s0, rgb
     else:
         col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
         win = _is_winner(t, terms, pairs, zmin, fmin)
@@ -384,6 +450,7 @@ def rasterize(t: Types, fv, tex, pairs: Pairs, settings, c: Consts, n_pixels: in
         for ch in range(3):
             _add(sums[ch], col[ch], pixel, win)
         dr.eval(*sums)
+        sums = [_crop(t, x, n_pixels) for x in sums]
         rgb = tuple(dr.select(has, sums[ch], c.bg[ch]) for ch in range(3))
     return rgb + (alpha,)
 
@@ -395,11 +462,12 @@ def zbuffer(t: Types, terms: Terms, pairs: Pairs, n_pixels: int, extra=None):
     zd = dr.detach(terms.zp)
     (zmin,) = _targets(t, n_pixels, 1, float("inf"))
     (fmin,) = _targets(t, n_pixels, 1, 0xFFFFFFFF, t.UInt32)
-    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=SCATTER_MODE)
+    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=PIXEL_MODE)
     dr.eval(zmin, *([extra] if extra is not None else []))
     at_min = cand & (zd == dr.gather(t.Float, zmin, pairs.pixel))
-    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=SCATTER_MODE)
+    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=PIXEL_MODE)
     dr.eval(fmin)
+    zmin, fmin = _crop(t, zmin, n_pixels), _crop(t, fmin, n_pixels)
     has = fmin != 0xFFFFFFFF
     return zmin, fmin, has
 

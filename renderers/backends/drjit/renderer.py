@@ -1,10 +1,13 @@
 """Torch <-> Dr.Jit glue of the "drjit" backend: the Renderer object and its autograd Function.
 
 Tensors cross the boundary through DLPack without copies (CPU tensors to ``drjit.llvm.ad``
-arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). The forward pass records
-Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward pass sets
-the output gradients on it and traverses it once (a second backward through the same graph
-re-runs the forward first).
+arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). For the common modes
+(``backward.supported``: euclidean distance, prod/sum alpha, softmax RGB, either texture type)
+the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and the backward
+pass is the hand-written pair kernels of ``backward.py``. For the other modes the forward pass
+records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward
+pass sets the output gradients on it and traverses it once (a second backward through the same
+graph re-runs the forward first).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import torch
 
 from ... import binning
 from ...settings import RasterSettings
+from . import backward as HB
 from . import kernels as K
 
 _UINT32_LIMIT = 2**32 - 1
@@ -90,13 +94,21 @@ class _Forward:
         self.fv = _to_dr(t.Float, face_vertices)
         pairs = _pairs(t, face_vertices, settings, c)
         self.tex = _to_dr(t.Float, textures)
-        if grad_fv:
-            dr.enable_grad(self.fv)
-        if grad_tex:
-            dr.enable_grad(self.tex)
+        # the common modes get a hand-written backward (backward.py); the rest Dr.Jit's AD
+        self.hand = (grad_fv or grad_tex) and HB.supported(settings)
+        self.grad_fv, self.grad_tex = grad_fv, grad_tex
+        self.state = None
+        if self.hand:
+            self.state = K.PixelState()
+            self.pairs, self.c, self.n_faces, self.tex_per_face = pairs, c, f, tex_per_face
+        else:
+            if grad_fv:
+                dr.enable_grad(self.fv)
+            if grad_tex:
+                dr.enable_grad(self.tex)
         with _ieee(self.device, self.dtype):
-            self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face)
-            dr.eval(*self.outs)
+            self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face, self.state)
+            dr.eval(*self.outs, *([self.state.s0] if self.state is not None and self.state.s0 is not None else []))
         _sync_drjit(self.device)
         self.consumed = False
 
@@ -110,6 +122,8 @@ class _Forward:
         t = self.t
         g = grad_rgba.detach().to(self.dtype).transpose(0, 1).contiguous()  # (4, B, H, W)
         _sync_torch(self.device)
+        if self.hand:
+            return self._hand_backward(g)
         attached = []
         for k, out in enumerate(self.outs):
             if dr.grad_enabled(out):
@@ -130,6 +144,20 @@ class _Forward:
         _sync_drjit(self.device)
         gfv = gfv.torch().reshape(self.shape).clone() if gfv is not None else None
         gtex = gtex.torch().reshape(self.tex_shape).clone() if gtex is not None else None
+        return gfv, gtex
+
+    def _hand_backward(self, g: torch.Tensor):
+        t = self.t
+        grads = [_to_dr(t.Float, g[k]) for k in range(4)]
+        with _ieee(self.device, self.dtype):
+            gfv, gtex = HB.pair_backward(t, self.fv, self.tex, self.pairs, self.state, grads, self.settings, self.c,
+                                         self.n_faces, self.tex_per_face, self.grad_fv, self.grad_tex)  # fmt: skip
+            dr.eval(*[x for x in (gfv, gtex) if x is not None])
+        _sync_drjit(self.device)
+        # (a second backward through the same state is fine: nothing here is consumed). The
+        # gradients are fresh arrays that only the returned tensors reference: no copy needed
+        gfv = gfv.torch().reshape(self.shape) if gfv is not None else None
+        gtex = gtex.torch().reshape(self.tex_shape) if gtex is not None else None
         return gfv, gtex
 
 
