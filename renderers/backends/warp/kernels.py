@@ -388,7 +388,7 @@ def _build(T):
         end = int(offsets[tile + 1])
         px = T(2 * c + 1 - width) / T(scale)
         py = T(height - 1 - 2 * r) / T(scale)
-        # pass 1: alpha, softmax shift, hard winner
+        # one pass: alpha, softmax sums with their shift, hard winner
         acc = zero  # L (prod) or sum of D (sum)
         # any face kept (prod with hard coverage) / any D > 0.5 (hard alpha)
         hit = int(0)  # noqa: UP018
@@ -396,6 +396,11 @@ def _build(T):
         best_z = zero
         best_f = int(-1)  # noqa: UP018
         best_wn = vec3(zero, zero, zero)
+        # softmax sums relative to the running shift (online softmax): when a face raises the
+        # shift, the sums so far are rescaled, so one pass gives the same sums as the spec's
+        # two passes relative to the final shift m; the background starts them at weight 1
+        num = background
+        den = one
         for e in range(start, end):
             f = int(tile_faces[e])
             if not in_box(boxes, b * n_faces + f, px, py):
@@ -422,7 +427,16 @@ def _build(T):
                     hit = 1
             if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
                 if rgb_mode == 0:
-                    shift = wp.max(shift, (far - zp) / far_minus_near)
+                    zt = (far - zp) / far_minus_near
+                    if zt > shift:
+                        rescale = wp.exp((shift - zt) / gamma)
+                        num = num * rescale
+                        den = den * rescale
+                        shift = zt
+                    wgt = d * wp.exp((zt - shift) / gamma)
+                    cf = face_colour(tex, (b * n_faces + f) * texels * 3, wn, tex_mode, tex_r)
+                    num += wgt * cf
+                    den += wgt
                 elif inside01 != 0:
                     if best_f < 0 or zp < best_z:
                         best_z = zp
@@ -439,30 +453,7 @@ def _build(T):
         else:
             alpha = T(hit)
         colour = background
-        den = one
         if rgb_mode == 0:
-            # pass 2: shifted softmax sums
-            e_bg = wp.exp((bg_eps - shift) / gamma)
-            num = e_bg * background
-            den = e_bg
-            for e in range(start, end):
-                f = int(tile_faces[e])
-                if not in_box(boxes, b * n_faces + f, px, py):
-                    continue
-                base = (b * n_faces + f) * 9
-                v0 = load_corner(fv, base, 0)
-                v1 = load_corner(fv, base, 1)
-                v2 = load_corner(fv, base, 2)
-                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode)
-                if reaches_rgb(keep, zp, area, near, far, double_sided) == 0:
-                    continue
-                d = one
-                if dist_mode != 2:
-                    d = sigmoid_(a)
-                wgt = d * wp.exp(((far - zp) / far_minus_near - shift) / gamma)
-                cf = face_colour(tex, (b * n_faces + f) * texels * 3, wn, tex_mode, tex_r)
-                num += wgt * cf
-                den += wgt
             colour = num / den
         elif best_f >= 0 and has_tex != 0:
             colour = face_colour(tex, (b * n_faces + best_f) * texels * 3, best_wn, tex_mode, tex_r)
