@@ -55,6 +55,11 @@ def _chunk(face_vertices: torch.Tensor, settings: RasterSettings, face_range) ->
     return _Chunk(pairs, T.pair_terms(v, px, py, settings))
 
 
+def _select(t: T.PairTerms, mask: torch.Tensor) -> T.PairTerms:
+    """The pairs where ``mask`` holds."""
+    return T.PairTerms(*(getattr(t, k)[mask] for k in ("a", "keep", "inside01", "zp", "wn", "rgb_ok")))
+
+
 def _hard_candidates(t: T.PairTerms) -> torch.Tensor:
     """Pairs that may win hard RGB / the z-buffer: inside, facing and within near/far."""
     return t.inside01 & t.rgb_ok
@@ -108,7 +113,7 @@ def _accumulate(chunk: _Chunk, textures_flat: torch.Tensor, stats: _Stats, setti
     if settings.rgb_mode == "softmax":
         ok = t.rgb_ok
         pix = p.pixel[ok]
-        sub = T.PairTerms(*(getattr(t, k)[ok] for k in ("a", "keep", "inside01", "zp", "wn", "rgb_ok")))
+        sub = _select(t, ok)
         weight = T.coverage(sub, settings) * torch.exp(
             (T.normalized_depth(sub, settings) - stats.shift[pix]) / settings.gamma
         )
@@ -117,7 +122,7 @@ def _accumulate(chunk: _Chunk, textures_flat: torch.Tensor, stats: _Stats, setti
         rgb_den = zeros.index_add(0, pix, weight)
     else:
         win = _hard_candidates(t) & (p.face == stats.winner[p.pixel]) & (t.zp.detach() == stats.zmin[p.pixel])
-        sub = T.PairTerms(*(getattr(t, k)[win] for k in ("a", "keep", "inside01", "zp", "wn", "rgb_ok")))
+        sub = _select(t, win)
         colour = T.gather_colour(sub, textures_flat, p.bf[win], settings, texels)
         rgb_num = rgb_num.index_add(0, p.pixel[win], colour)
     return alpha_sum, rgb_num, rgb_den
@@ -143,15 +148,17 @@ def _face_ranges(face_vertices: torch.Tensor, settings: RasterSettings) -> list[
 
 
 def _statistics(face_vertices, settings, ranges, want_shift, want_hard, first: _Chunk | None = None) -> _Stats:
+    """Per-pixel statistics over every chunk; ``first`` is the one chunk already computed, if any."""
     stats = _init_stats(face_vertices, settings, want_shift, want_hard)
-    chunks = (first,) if first is not None else None
+
+    def chunk(rng) -> _Chunk:
+        return first if first is not None else _chunk(face_vertices.detach(), settings, rng)
+
     for rng in ranges:
-        c = first if chunks else _chunk(face_vertices.detach(), settings, rng)
-        _stats_pass(c, stats, settings, want_shift, want_hard)
-    if want_hard:
+        _stats_pass(chunk(rng), stats, settings, want_shift, want_hard)
+    if want_hard:  # needs the final zmin of every pixel, hence a second loop
         for rng in ranges:
-            c = first if chunks else _chunk(face_vertices.detach(), settings, rng)
-            _winner_pass(c, stats)
+            _winner_pass(chunk(rng), stats)
     return stats
 
 
