@@ -7,7 +7,7 @@ the silhouette (alpha, "prod") and the textured RGB ("softmax"); the loss runs t
 
 Standard cases (names as ``--cases`` accepts them):
 
-- ``sphere1280-b8-{64,128,256}``: icosphere level 3 (642 vertices, 1,280 faces), radius 0.7, weak
+- ``sphere1280-b8-{64,128,256}`` (and 512 on a GPU): icosphere level 3 (642 vertices, 1,280 faces), radius 0.7, weak
   perspective (scale 1, no shift, z_offset 3), 8 random rotations, R = 6 random surface textures.
 - ``cow-b4-{128,256}``: Keenan Crane's spot cow (5,856 faces) from ``../shared/data/cow_mesh``,
   centred and scaled to radius 0.7, 4 random rotations, vertex colours looked up from its UV
@@ -247,8 +247,11 @@ def _sphere(level: int, batch: int, size: int, group: str) -> CaseSpec:
     return CaseSpec(f"sphere{icosphere_faces(level)}-b{batch}-{size}", (group,), "icosphere", level, batch, size)
 
 
-def standard_specs(tiny: bool = False) -> list[CaseSpec]:
-    """Every case of the full suite (``tiny``: same structure at toy sizes, for the smoke test)."""
+def standard_specs(tiny: bool = False, device: str = "cpu") -> list[CaseSpec]:
+    """Every case of the full suite (``tiny``: same structure at toy sizes, for the smoke test).
+
+    On a GPU the standard group also has ``sphere1280-b8-512``, the largest of the SoftRas anchor
+    sizes (``report.SOFTRAS_ANCHOR``); on a CPU its torch run alone would take most of a minute."""
     if tiny:
         return _merge(
             [_sphere(1, 2, s, "standard") for s in (16, 24)]
@@ -257,7 +260,7 @@ def standard_specs(tiny: bool = False) -> list[CaseSpec]:
             + [_sphere(1, 1, s, "pixels") for s in (16, 24)]
         )
     return _merge(
-        [_sphere(3, 8, s, "standard") for s in (64, 128, 256)]
+        [_sphere(3, 8, s, "standard") for s in (64, 128, 256) + ((512,) if str(device).startswith("cuda") else ())]
         + [CaseSpec(f"cow-b4-{s}", ("standard",), "cow", 0, 4, s) for s in (128, 256)]
         + [_sphere(lv, 1, 256, "faces") for lv in (3, 4, 5, 6)]
         + [_sphere(3, 1, s, "pixels") for s in (64, 128, 256, 512)]

@@ -80,7 +80,7 @@ def _backends(arg: str | None, device: str) -> tuple[list[str], dict]:
 def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
-    specs = C.standard_specs(tiny=True) if args.tiny else (C.quick_specs() if args.quick else C.standard_specs())
+    specs = C.standard_specs(tiny=True) if args.tiny else (C.quick_specs() if args.quick else C.standard_specs(device=args.device))
     specs = C.select(specs, args.cases)
     if args.list:
         for s in specs:
@@ -133,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
 
     records = BM.run_suite(specs, cfg, on_case=save)
     targets = R.evaluate_targets(records, avail)
+    if torch.device(device).type == "cuda":
+        targets += R.anchor_targets(records)
     payload.update(cases=records, targets=targets, complete=True, elapsed_s=time.perf_counter() - t0)
     payload["machine"]["loadavg_end"] = list(__import__("os").getloadavg())
     R.write_json(out / "bench.json", payload)
@@ -146,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
         f"backends: {', '.join(backends)}; load average at start {tuple(round(x, 1) for x in lm['loadavg_start'])}, "
         f"end {tuple(round(x, 1) for x in payload['machine']['loadavg_end'])}; {payload['elapsed_s']:.0f} s\n\n"
     )
-    md = header + table + "\n```\n" + ttext + "\n\n" + p3d + "\n```\n"
+    anchor = R.anchor_table(records) if torch.device(device).type == "cuda" else ""
+    md = header + table + ("\n" + anchor if anchor else "") + "\n```\n" + ttext + "\n\n" + p3d + "\n```\n"
     (out / "table.md").write_text(md)
     plots = [] if args.no_plots else R.write_plots(records, out)
     print(md)

@@ -22,6 +22,19 @@ PYTORCH3D_REFERENCE = {
     "64": {"silhouette": {"fwd_s": 0.32, "bwd_s": 3.7}, "phong": {"fwd_s": 0.95, "bwd_s": 5.2}},
 }
 
+# Measured elsewhere (quoted in issue 7, not by this suite): the original SoftRas CUDA kernels on an
+# H100 of this workplace, softmax RGB + prod alpha, sigma = gamma = 1e-4; (forward ms, backward ms).
+SOFTRAS_ANCHOR = {
+    "source": "original SoftRas CUDA kernels on an NVIDIA H100 of this workplace (quoted in issue 7; not measured by this suite)",
+    "ms": {
+        "sphere1280-b8-128": (0.96, 1.24),
+        "sphere1280-b8-256": (1.91, 3.03),
+        "sphere1280-b8-512": (5.10, 10.42),
+        "cow-b4-128": (2.15, 2.21),
+        "cow-b4-256": (3.75, 6.08),
+    },
+}
+
 TARGETS_TEXT = {
     "dense_100x": "fastest backend >= 100x faster than dense (fwd+bwd) on both target cases",
     "ns_per_pair_30": "fastest backend <= 30 ns per relevant pair (fwd+bwd) on both target cases",
@@ -331,6 +344,75 @@ def targets_text(targets: list[dict]) -> str:
         lines.append(f"  {t['status']:<5} {t['text']}\n        {t['detail']}")
     lines.append("  (* = verdict on part of what the target asks: some target cases not run or not measurable)")
     return "\n".join(lines)
+
+
+def _anchor_rows(records):
+    recs = _by_name(records)
+    for name, (af, ab) in SOFTRAS_ANCHOR["ms"].items():
+        r = recs.get(name)
+        if r is not None:
+            yield name, r, af, ab
+
+
+def anchor_targets(records: list[dict]) -> list[dict]:
+    """The SoftRas-anchor targets of issue 7 (GPU runs only): the fastest backend >= 2x faster than
+    the anchor at 256 and 512 px; warp and drjit each no slower than it at any size (fwd+bwd)."""
+    out = []
+    rows = list(_anchor_rows(records))
+    checks, parts = [], []
+    for name, r, af, ab in rows:
+        if r["image_size"] < 256:
+            continue
+        be, t = fastest(r)
+        if be is None:
+            checks.append(False)
+            parts.append(f"{name}: no backend timed")
+            continue
+        sp = (af + ab) / (1e3 * t)
+        checks.append(sp >= 2)
+        parts.append(f"{name}: {be} {1e3 * t:.2f} ms vs {af + ab:.2f} ms = {sp:.2f}x")
+    missing = [n for n, (a, b) in SOFTRAS_ANCHOR["ms"].items() if n not in {x[0] for x in rows}]
+    status = "SKIP" if not checks else ("FAIL" if False in checks else "PASS" + ("*" if missing else ""))
+    out.append({"id": "anchor_2x", "text": "fastest backend >= 2x faster than SoftRas CUDA (fwd+bwd) at 256 and 512 px",
+                "status": status, "detail": "; ".join(parts) or "no anchor case run", "measured": None})  # fmt: skip
+    for be in ("warp", "drjit"):
+        checks, parts = [], []
+        for name, r, af, ab in rows:
+            e = r["backends"].get(be)
+            if e is None or e.get("status") != "ok" or _med(e) is None:
+                checks.append(None if e is None else False)
+                parts.append(f"{name}: {be} {'not run' if e is None else e.get('status')}")
+                continue
+            sp = (af + ab) / (1e3 * _med(e))
+            checks.append(sp >= 1)
+            parts.append(f"{name}: {1e3 * _med(e):.2f} ms vs {af + ab:.2f} ms = {sp:.2f}x")
+        status = ("SKIP" if all(c is None for c in checks) else "FAIL" if False in checks
+                  else "PASS" + ("*" if None in checks or missing else ""))  # fmt: skip
+        out.append({"id": f"anchor_{be}", "text": f"{be} no slower than SoftRas CUDA (fwd+bwd) at every anchor size",
+                    "status": status, "detail": "; ".join(parts) or "no anchor case run", "measured": None})  # fmt: skip
+    return out
+
+
+def anchor_table(records: list[dict]) -> str:
+    """Markdown: SoftRas CUDA anchor times beside ours, with speed-ups (anchor / ours, > 1 = faster)."""
+    rows = list(_anchor_rows(records))
+    if not rows:
+        return ""
+    names = [b for b in ("torch", "warp", "drjit") if any(b in r["backends"] for _, r, _, _ in rows)]
+    head = "| case | SoftRas fwd + bwd ms | " + " | ".join(f"{b} fwd + bwd ms | {b} speed-up" for b in names) + " |"
+    lines = [f"SoftRas anchor: {SOFTRAS_ANCHOR['source']}. Speed-up = anchor fwd+bwd / ours (> 1: ours faster).", "",
+             head, "|---|---:|" + "---:|---:|" * len(names)]  # fmt: skip
+    for name, r, af, ab in rows:
+        cells = [name, f"{af:.2f} + {ab:.2f} = {af + ab:.2f}"]
+        for b in names:
+            e = r["backends"].get(b) or {}
+            if e.get("status") == "ok" and _med(e):
+                t = 1e3 * _med(e)
+                cells += [f"{1e3 * _med(e, 'fwd'):.2f} + {1e3 * _med(e, 'bwd'):.2f} = {t:.2f}", f"{(af + ab) / t:.2f}x"]
+            else:
+                cells += [e.get("status", "-"), "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def pytorch3d_text(records: list[dict]) -> str:

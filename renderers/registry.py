@@ -29,11 +29,14 @@ class Renderer(Protocol):
         name: the registry name ("torch", "warp", "drjit").
         devices: device types it runs on, e.g. ("cpu", "cuda").
         supports_float64: whether float64 inputs are computed in float64.
+        deterministic: device types on which repeated calls give bit-identical outputs and
+            gradients (no floating-point atomics whose order varies run to run).
     """
 
     name: str
     devices: tuple[str, ...]
     supports_float64: bool
+    deterministic: tuple[str, ...]
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
         """face_vertices (B, F, 3, 3), textures (B, F, R*R, 3) or (B, F, 3, 3) -> rgba (B, 4, H, W).

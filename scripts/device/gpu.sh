@@ -9,6 +9,8 @@
 #   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py):
 #        TEST_K=warp BACKENDS=torch,warp bash scripts/device/gpu.sh stage install conformance bench fit
 #
+# Other steps: profile (scripts/device/profile_call.py: wall vs GPU time per call, host cProfile).
+#
 # Consecutive calls must come while the machine is still warm (it keeps /tmp about 30 s after a call).
 # Results go to $OUT (fetched back by the device tool) and are then committed under benchmarks/results/cuda/.
 set -uo pipefail
@@ -62,6 +64,12 @@ step_bench() {
     python3 -c "import matplotlib" 2>/dev/null || plots="--no-plots"
     timeout ${BENCH_TIMEOUT:-240} python3 -m benchmarks --device cuda --no-dense $plots ${BACKENDS:+--backends $BACKENDS} --out "$OUT/bench" 2>&1 \
         | tee "$OUT/bench_cuda.log" | tail -70
+}
+
+step_profile() {
+    # where one call's time goes: wall vs GPU kernel time, kernel / sync counts, host cProfile
+    timeout ${PROFILE_TIMEOUT:-180} python3 scripts/device/profile_call.py --device cuda ${BACKENDS:+--backends $BACKENDS} \
+        ${PROFILE_CASES:+--cases $PROFILE_CASES} --out "$OUT/profile_${BACKENDS:-all}" 2>&1 | tail -60
 }
 
 step_fit() {

@@ -67,10 +67,12 @@ def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c:
 
 
 def _ieee(device: torch.device, dtype: torch.dtype):
-    """float64 on CUDA computes with IEEE division and square root: Dr.Jit's default fast-math
-    mode uses approximate ones there, which cost float64 gradients ~1e-5 relative accuracy
-    (seen on an H200: forward exact to 1e-15, gradients off by 1e-5). float32 keeps fast math."""
-    if device.type == "cuda" and dtype == torch.float64:
+    """CUDA computes with IEEE division, reciprocal and square root: Dr.Jit's default fast-math
+    mode uses approximate ones there, which cost float64 gradients ~1e-5 relative accuracy (seen
+    on an H200: forward exact to 1e-15, gradients off by 1e-5) and float32 texel choices (a
+    surface texel picked by floor(w R) flips where w is off by an ulp: the 20,480-face benchmark
+    case had a pixel off by 0.17 against torch on the same GPU). The LLVM backend is IEEE anyway."""
+    if device.type == "cuda":
         return dr.scoped_set_flag(dr.JitFlag.FastMath, False)
     return contextlib.nullcontext()
 
@@ -92,7 +94,8 @@ class _Forward:
         b, f = self.shape[:2]
         n_pixels = b * settings.height * settings.width
         self.fv = _to_dr(t.Float, face_vertices)
-        pairs = _pairs(t, face_vertices, settings, c)
+        with _ieee(self.device, self.dtype):
+            pairs = _pairs(t, face_vertices, settings, c)
         self.tex = _to_dr(t.Float, textures)
         # the common modes get a hand-written backward (backward.py); the rest Dr.Jit's AD
         self.hand = (grad_fv or grad_tex) and HB.supported(settings)
@@ -198,6 +201,9 @@ class DrJitRenderer:
     name = "drjit"
     devices = ("cpu", "cuda")
     supports_float64 = True
+    # sums into faces and pixels use atomics (CUDA, and the LLVM backend's threads): the order,
+    # and so the last bits of a sum, can vary run to run
+    deterministic = ()
 
     def __init__(self, llvm_version=None, devices=("cpu", "cuda")):
         self.llvm_version = llvm_version
@@ -211,18 +217,19 @@ class DrJitRenderer:
         h, w = settings.height, settings.width
         t = K.types_for(face_vertices.device.type, face_vertices.dtype == torch.float64)
         c = K.make_consts(t, settings, 1)
-        pairs = _pairs(t, face_vertices, settings, c)
-        if dr.width(pairs.bf) == 0:
-            full = torch.full((b, h, w), -1, device=face_vertices.device)
-            return full.to(face_vertices.dtype), full.to(torch.int64)
-        fv = _to_dr(t.Float, face_vertices)
-        v = K.gather_face(t, fv, pairs.bf)
-        terms = K.pair_terms(t, v, pairs.px, pairs.py, c, settings)
-        zmin, fmin, has = K.zbuffer(t, terms, pairs, b * h * w)
-        per_batch = dr.arange(t.UInt32, b * h * w) // dr.opaque(t.UInt32, h * w) * dr.opaque(t.UInt32, f)
-        depth = dr.select(has, zmin, -1.0)
-        index = dr.select(has, t.Int32(fmin - per_batch), -1)
-        dr.eval(depth, index)
+        with _ieee(face_vertices.device, face_vertices.dtype):
+            pairs = _pairs(t, face_vertices, settings, c)
+            if dr.width(pairs.bf) == 0:
+                full = torch.full((b, h, w), -1, device=face_vertices.device)
+                return full.to(face_vertices.dtype), full.to(torch.int64)
+            fv = _to_dr(t.Float, face_vertices)
+            v = K.gather_face(t, fv, pairs.bf)
+            terms = K.pair_terms(t, v, pairs.px, pairs.py, c, settings)
+            zmin, fmin, has = K.zbuffer(t, terms, pairs, b * h * w)
+            per_batch = dr.arange(t.UInt32, b * h * w) // dr.opaque(t.UInt32, h * w) * dr.opaque(t.UInt32, f)
+            depth = dr.select(has, zmin, -1.0)
+            index = dr.select(has, t.Int32(fmin - per_batch), -1)
+            dr.eval(depth, index)
         _sync_drjit(face_vertices.device)
         depth_t = depth.torch().reshape(b, h, w).to(face_vertices.dtype).clone()
         index_t = index.torch().reshape(b, h, w).to(torch.int64)

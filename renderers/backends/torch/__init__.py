@@ -11,6 +11,8 @@ class TorchRenderer:
     name = "torch"
     devices = ("cpu", "cuda")
     supports_float64 = True
+    # per-pixel sums use index_add_, which is atomic (order varies) on CUDA
+    deterministic = ("cpu",)
 
     def rasterize(self, face_vertices, textures, settings):
         from .raster import rasterize

@@ -275,6 +275,7 @@ class WarpRenderer:
     name = "warp"
     devices = ("cpu", "cuda")
     supports_float64 = True
+    deterministic = ("cpu", "cuda")  # every output and gradient element is written by one thread
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
         """face_vertices (B, F, 3, 3), textures (B, F, R*R, 3) or (B, F, 3, 3) -> rgba (B, 4, H, W).
