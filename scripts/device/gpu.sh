@@ -69,7 +69,7 @@ step_bench() {
 step_profile() {
     # where one call's time goes: wall vs GPU kernel time, kernel / sync counts, host cProfile
     timeout ${PROFILE_TIMEOUT:-180} python3 scripts/device/profile_call.py --device cuda ${BACKENDS:+--backends $BACKENDS} \
-        ${PROFILE_CASES:+--cases $PROFILE_CASES} --out "$OUT/profile_${BACKENDS:-all}" 2>&1 | tail -60
+        ${PROFILE_CASES:+--cases $PROFILE_CASES} --out "$OUT/profile_$(echo ${BACKENDS:-all} | tr , _)" 2>&1 | tail -60
 }
 
 step_fit() {

@@ -158,7 +158,7 @@ def main():
             lines.append(r["cprofile_tottime"])
     (out / "profile.txt").write_text("\n".join(lines))
     (out / "profile.json").write_text(json.dumps(results, indent=1))
-    print("\n".join(x for x in lines if x.startswith(("==", "   "))))
+    print("\n".join(x for x in lines if x.startswith(("==", "   gpu", "   api"))))
 
 
 if __name__ == "__main__":
