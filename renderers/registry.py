@@ -102,7 +102,7 @@ def get(name: str, device: str | torch.device | None = None) -> Renderer:
         BackendUnavailableError: unknown name, missing dependency or unsupported device;
             the message lists the available backends and what to install.
     """
-    if isinstance(name, Renderer) and not isinstance(name, str):
+    if not isinstance(name, str) and isinstance(name, Renderer):  # (a Protocol check is slow: names first)
         renderer = name
     else:
         entry = _REGISTRY.get(name)

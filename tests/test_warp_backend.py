@@ -280,3 +280,33 @@ def test_cuda_matches_cpu():
     assert gpu[0].device.type == "cuda"
     for a, b in zip(gpu, cpu):
         _close(a.cpu(), b, 1e-10, 1e-9, "cuda vs cpu")
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("device", ["cpu", "cuda"])
+def test_setup_kernels_match_binning(dtype, device):
+    """The warp kernels' grown boxes, pixel ranges and tile lists equal binning's torch versions
+    exactly: faces off screen, straddling the border, behind the camera, degenerate, non-square."""
+    if device == "cuda" and not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    from renderers.backends.warp import backend
+    from renderers.backends.warp import kernels as K
+
+    g = torch.Generator().manual_seed(3)
+    b, f = 3, 300
+    fv = torch.rand(b, f, 3, 3, generator=g, dtype=torch.float64) * 3.0 - 1.5
+    fv[..., 2] = fv[..., 2] + 1.6  # some corners at z <= 0
+    fv[0, :20] = fv[0, :20, :1]  # faces shrunk to a point
+    fv[1, 5:25, :, :2] *= 0.02  # tiny faces in the middle
+    fv = fv.to(dtype).to(device)
+    s = RasterSettings(image_size=(37, 53), sigma=3e-4)
+    setup = backend._Setup(fv, s, backend._Launcher(fv.device), K.kernels(backend._scalar(dtype)))
+    xlo, xhi, ylo, yhi, _ = binning.face_boxes(fv, s)
+    assert torch.equal(setup.boxes, torch.stack((xlo, xhi, ylo, yhi), -1).reshape(-1))
+    ranges = torch.stack(binning.face_pixel_ranges(fv, s), -1).reshape(-1).to(torch.int32)
+    assert torch.equal(setup.ranges, ranges)
+    ref = binning.tile_bins(fv, s, tile_size=backend.TILE_SIZE)
+    got = setup.bins
+    assert (got.tiles_x, got.tiles_y, got.tile_size) == (ref.tiles_x, ref.tiles_y, ref.tile_size)
+    assert torch.equal(got.offsets, ref.offsets) and torch.equal(got.faces, ref.faces)
+    assert ref.faces.numel() > 0 and (ranges.reshape(-1, 4)[:, 1] < ranges.reshape(-1, 4)[:, 0]).any()

@@ -85,5 +85,6 @@ def test_declared_determinism(backend):
         for x, y in zip(runs[0], other):
             if exact:
                 assert torch.equal(x, y)
-            else:
-                torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+            else:  # atomics reorder float32 sums: rounding of the largest terms, not of each value
+                scale = float(x.abs().max())
+                torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5 * scale)

@@ -18,6 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import torch
 import warp as wp
+from warp._src.types import array_t  # the descriptor wp.launch takes as is (no per-call wp.array)
 
 from ... import binning
 from ...settings import RasterSettings
@@ -36,7 +37,7 @@ _load_lock = threading.Lock()
 
 
 def threads() -> int:
-    """CPU threads a launch is split over: ``$VMR_WARP_THREADS`` or the number of cores."""
+    """CPU threads a launch is split over: ``$VMR_WARP_THREADS`` or the number of cores this process may use."""
     value = os.environ.get(_THREADS_ENV)
     if value:
         try:
@@ -46,7 +47,10 @@ def threads() -> int:
         if n < 1:
             raise ValueError(f"{_THREADS_ENV}={value!r}: expected a positive integer")
         return n
-    return max(1, os.cpu_count() or 1)
+    return _CORES
+
+
+_CORES = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 def _executor(n: int) -> ThreadPoolExecutor:
@@ -63,11 +67,47 @@ def _scalar(dtype: torch.dtype):
     return wp.float64 if dtype == torch.float64 else wp.float32
 
 
-def _wp(t: torch.Tensor):
-    """A flat contiguous tensor as a warp array (zero-copy); an empty one becomes a 1-element dummy."""
+_TORCH_OF = {wp.float32: torch.float32, wp.float64: torch.float64, wp.int32: torch.int32, wp.int64: torch.int64}
+
+
+def _wp(t: torch.Tensor, dtype) -> array_t:
+    """A flat contiguous tensor as a warp array descriptor (zero-copy; ``dtype`` = the kernel
+    argument's warp dtype, checked here since warp takes a descriptor as is). The tensor must stay
+    alive until the launch is enqueued. An empty tensor becomes a 1-element dummy."""
+    if t.dtype != _TORCH_OF[dtype] or not t.is_contiguous():
+        raise TypeError(f"internal: a {t.dtype} tensor (contiguous: {t.is_contiguous()}) for a {dtype} warp array")
     if t.numel() == 0:
-        t = torch.zeros(1, dtype=t.dtype, device=t.device)
-    return wp.from_torch(t.reshape(-1))
+        t = _dummy(t.dtype, t.device)
+    return array_t(data=t.data_ptr(), grad=0, ndim=1, shape=(t.numel(),), strides=(t.element_size(),))
+
+
+_dummies: dict = {}
+
+
+def _dummy(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    key = (dtype, str(device))
+    if key not in _dummies:
+        _dummies[key] = torch.zeros(1, dtype=dtype, device=device)
+    return _dummies[key]
+
+
+_streams: dict = {}
+
+
+def _device_and_stream(device: torch.device):
+    """(warp device, warp stream wrapping torch's current stream or None on CPU), cached."""
+    if device.type != "cuda":
+        key = ("cpu", 0)
+        if key not in _streams:
+            _streams[key] = (wp.device_from_torch(device), None)
+        return _streams[key]
+    ts = torch.cuda.current_stream(device)
+    key = (str(ts.device), ts.cuda_stream)
+    if key not in _streams:
+        if len(_streams) > 64:
+            _streams.clear()
+        _streams[key] = (wp.device_from_torch(ts.device), wp.stream_from_torch(ts))
+    return _streams[key]
 
 
 class _Launcher:
@@ -75,8 +115,7 @@ class _Launcher:
 
     def __init__(self, device: torch.device):
         self.device = device
-        self.wp_device = wp.device_from_torch(device)
-        self.stream = wp.stream_from_torch(torch.cuda.current_stream(device)) if device.type == "cuda" else None
+        self.wp_device, self.stream = _device_and_stream(device)
 
     def __call__(self, kernel, bounds: list[tuple[int, int]], inputs_for) -> None:
         """bounds: [(lo, hi)] chunks of the launch index; inputs_for(lo) -> the kernel's inputs."""
@@ -166,10 +205,42 @@ def _check_int32(*sizes: int) -> None:
         )
 
 
-def _boxes(fv: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
-    """(B * F, 4) grown boxes (xlo, xhi, ylo, yhi) in fv's dtype, as ``binning.in_grown_box`` computes them."""
-    xlo, xhi, ylo, yhi, _ = binning.face_boxes(fv, settings)
-    return torch.stack((xlo, xhi, ylo, yhi), dim=-1).reshape(-1, 4).contiguous()
+class _Setup:
+    """Per-face culling data of one call, computed by two warp kernels and a sort (few launches):
+
+    ``boxes`` (B*F*4,) grown boxes (xlo, xhi, ylo, yhi) in fv's dtype, as ``binning.face_boxes``;
+    ``ranges`` (B*F*4,) int32 inclusive pixel ranges (c0, c1, r0, r1), as
+    ``binning.face_pixel_ranges``; ``bins`` the per-tile face lists, as ``binning.tile_bins``
+    (tests/test_warp_backend.py compares all three with binning's torch versions).
+    """
+
+    def __init__(self, fv: torch.Tensor, settings: RasterSettings, launch: "_Launcher", kern: dict):
+        b, f = fv.shape[:2]
+        n_bf = b * f
+        dev = fv.device
+        h, w, ts = settings.height, settings.width, TILE_SIZE
+        tx, ty = -(-w // ts), -(-h // ts)
+        self.boxes = torch.empty(n_bf * 4, dtype=fv.dtype, device=dev)
+        self.ranges = torch.empty(n_bf * 4, dtype=torch.int32, device=dev)
+        n_tiles = torch.empty(n_bf, dtype=torch.int32, device=dev)
+        fv_d = _wp(fv.reshape(-1), _scalar(fv.dtype))
+        outs = [_wp(self.boxes, _scalar(fv.dtype)), _wp(self.ranges, wp.int32), _wp(n_tiles, wp.int32)]
+        args = [fv_d, h, w, settings.scale, settings.sqrt_threshold, ts] + outs
+        launch(kern["face_setup"], [(0, n_bf)], lambda lo: args)
+        ends = torch.cumsum(n_tiles, 0)  # int64
+        total = int(ends[-1])
+        if total >= 2**31:
+            raise ValueError(f"{total} tile-face entries exceed int32; render fewer or smaller images")
+        keys = torch.empty(total, dtype=torch.int32, device=dev)
+        faces = torch.empty(total, dtype=torch.int32, device=dev)
+        if total > 0:
+            args2 = [outs[1], _wp(ends, wp.int64), f, ts, tx, ty, _wp(keys, wp.int32), _wp(faces, wp.int32)]
+            launch(kern["tile_entries"], [(0, n_bf)], lambda lo: args2)
+            keys, order = torch.sort(keys, stable=True)
+            faces = faces[order]
+        tiles = torch.arange(b * ty * tx + 1, dtype=torch.int32, device=dev)
+        offsets = torch.searchsorted(keys, tiles, out_int32=True)
+        self.bins = binning.TileBins(offsets, faces, ts, tx, ty)
 
 
 def _modes(settings: RasterSettings) -> tuple[int, int, int, int, int]:
@@ -189,58 +260,75 @@ def _texel_side(texels: int, settings: RasterSettings) -> int:
 def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSettings, rgb_mode: str | None = None):
     """Run the forward kernel. fv (B, F, 3, 3) contiguous, tex (B, F, T, 3) contiguous or None (z-buffer).
 
-    Returns rgba (B, 4, H, W), acc, shift, den (B*H*W,) of fv's dtype, winner (B*H*W,) int32, depth (B*H*W,).
+    Returns rgba (B, 4, H, W), acc, shift, den (B*H*W,) of fv's dtype, winner (B*H*W,) int32, depth (B*H*W,)
+    and the call's :class:`_Setup` (boxes and pixel ranges, reused by the backward).
     """
     b, f = fv.shape[:2]
     h, w = settings.height, settings.width
     dev, dt = fv.device, fv.dtype
     kern = K.kernels(_scalar(dt))
     _check_int32(b * 4 * h * w, fv.numel(), tex.numel() if tex is not None else 0)
-    bins = binning.tile_bins(fv, settings, tile_size=TILE_SIZE)
+    launch = _Launcher(dev)
+    setup = _Setup(fv, settings, launch, kern)
+    bins = setup.bins
     n_pix = b * h * w
     rgba = torch.empty((b, 4, h, w), dtype=dt, device=dev)
     acc, shift, den, depth = (torch.empty(n_pix, dtype=dt, device=dev) for _ in range(4))
     winner = torch.empty(n_pix, dtype=torch.int32, device=dev)
     texels = tex.shape[2] if tex is not None else 3
-    tex_in = tex if tex is not None else torch.zeros(1, dtype=dt, device=dev)
+    tex_in = tex if tex is not None else _dummy(dt, dev)
     dist, alpha, rgb, tmode, ds = _modes(settings)
     if rgb_mode is not None:
         rgb = K.RGB_CODES[rgb_mode]
-    arrays = [_wp(fv), _wp(_boxes(fv, settings)), _wp(tex_in), _wp(bins.offsets), _wp(bins.faces)]
-    outputs = [_wp(rgba), _wp(acc), _wp(shift), _wp(den), _wp(winner), _wp(depth)]
+    T = _scalar(dt)
+    arrays = [_wp(fv.reshape(-1), T), _wp(setup.boxes, T), _wp(tex_in.reshape(-1), T),
+              _wp(bins.offsets, wp.int32), _wp(bins.faces, wp.int32)]  # fmt: skip
+    outputs = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32), _wp(depth, T)]
     s = settings
     scalars = [
         f, h, w, s.scale, bins.tiles_x, bins.tiles_y, bins.tile_size, texels, _texel_side(texels, s),
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near, s.bg_eps,
-        kern["vec3"](*s.background), dist, alpha, rgb, tmode, ds, int(tex is not None),
+        _background(kern, s.background), dist, alpha, rgb, tmode, ds, int(tex is not None),
     ]  # fmt: skip
-    _Launcher(dev)(kern["forward"], _pixel_bounds(bins, b, s, dev), lambda lo: arrays + scalars + [lo] + outputs)
-    return rgba, acc, shift, den, winner, depth
+    launch(kern["forward"], _pixel_bounds(bins, b, s, dev), lambda lo: arrays + scalars + [lo] + outputs)
+    return rgba, acc, shift, den, winner, depth, setup
 
 
 def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor):
-    """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex)."""
-    rgba, acc, shift, den, winner = saved
+    """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex).
+
+    saved: (rgba, acc, shift, den, winner, boxes, ranges) of the forward."""
+    rgba, acc, shift, den, winner, boxes, ranges = saved
     b, f = fv.shape[:2]
     dev, dt = fv.device, fv.dtype
     kern = K.kernels(_scalar(dt))
-    c0, c1, r0, r1 = binning.face_pixel_ranges(fv, settings)
-    ranges = torch.stack((c0, c1, r0, r1), dim=-1).reshape(b * f, 4).to(torch.int32).contiguous()
     grad_fv = torch.empty_like(fv)
     grad_tex = torch.zeros_like(tex)
     texels = tex.shape[2]
     s = settings
+    T = _scalar(dt)
     dist, alpha, rgb, tmode, ds = _modes(s)
-    head = [_wp(fv), _wp(_boxes(fv, s)), _wp(tex), _wp(ranges)]
+    head = [_wp(fv.reshape(-1), T), _wp(boxes, T), _wp(tex.reshape(-1), T), _wp(ranges, wp.int32)]
     scalars = [
         f, s.height, s.width, s.scale, texels, _texel_side(texels, s),
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near,
         dist, alpha, rgb, tmode, ds,
     ]  # fmt: skip
-    tail = [_wp(rgba), _wp(acc), _wp(shift), _wp(den), _wp(winner), _wp(grad_rgba.contiguous())]
-    tail += [_wp(grad_fv), _wp(grad_tex)]
-    _Launcher(dev)(kern["backward"], _face_bounds(ranges, dev), lambda lo: head + scalars + [lo] + tail)
+    tail = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32),
+            _wp(grad_rgba.contiguous().reshape(-1), T), _wp(grad_fv.reshape(-1), T), _wp(grad_tex.reshape(-1), T)]  # fmt: skip
+    _Launcher(dev)(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev), lambda lo: head + scalars + [lo] + tail)
     return grad_fv, grad_tex
+
+
+_backgrounds: dict = {}
+
+
+def _background(kern: dict, rgb: tuple):
+    """The background colour as the kernel's vec3 (cached: building one costs a few microseconds)."""
+    key = (id(kern["vec3"]), tuple(rgb))
+    if key not in _backgrounds:
+        _backgrounds[key] = kern["vec3"](*rgb)
+    return _backgrounds[key]
 
 
 class _Rasterize(torch.autograd.Function):
@@ -250,18 +338,18 @@ class _Rasterize(torch.autograd.Function):
     def forward(ctx, face_vertices, textures, settings):
         fv = face_vertices.detach().contiguous()
         tex = textures.detach().contiguous()
-        rgba, acc, shift, den, winner, _ = _forward(fv, tex, settings)
+        rgba, acc, shift, den, winner, _, setup = _forward(fv, tex, settings)
         ctx.settings = settings
-        ctx.save_for_backward(fv, tex, rgba, acc, shift, den, winner)
+        ctx.save_for_backward(fv, tex, rgba, acc, shift, den, winner, setup.boxes, setup.ranges)
         return rgba
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_rgba):
-        fv, tex, rgba, acc, shift, den, winner = ctx.saved_tensors
+        fv, tex, *saved = ctx.saved_tensors
         if not (ctx.needs_input_grad[0] or ctx.needs_input_grad[1]):
             return None, None, None
-        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, (rgba, acc, shift, den, winner), grad_rgba)
+        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, saved, grad_rgba)
         return (
             grad_fv if ctx.needs_input_grad[0] else None,
             grad_tex if ctx.needs_input_grad[1] else None,
@@ -295,5 +383,5 @@ class WarpRenderer:
         h, w = settings.height, settings.width
         with torch.no_grad():
             fv = face_vertices.detach().contiguous()
-            *_, winner, depth = _forward(fv, None, settings, rgb_mode="hard")
+            *_, winner, depth, _ = _forward(fv, None, settings, rgb_mode="hard")
         return depth.reshape(b, h, w), winner.reshape(b, h, w).long()

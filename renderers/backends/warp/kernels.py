@@ -340,6 +340,97 @@ def _build(T):
         return g0, g1, g2
 
     @wp.kernel(enable_backward=False)
+    def face_setup(
+        fv: wp.array(dtype=T),
+        height: int,
+        width: int,
+        scale: int,
+        grow: T,
+        tile_size: int,
+        boxes: wp.array(dtype=T),
+        ranges: wp.array(dtype=wp.int32),
+        n_tiles: wp.array(dtype=wp.int32),
+    ):
+        """Per face bf: its grown box (binning.face_boxes, in T), its inclusive pixel ranges
+        c0, c1, r0, r1 (binning.face_pixel_ranges, in float64 like it; empty: c1 = c0 - 1 and
+        r1 = r0 - 1) and the number of tiles the ranges overlap (0 for an empty or invalid face)."""
+        bf = wp.tid()
+        base = bf * 9
+        x0 = fv[base]
+        x1 = fv[base + 3]
+        x2 = fv[base + 6]
+        y0 = fv[base + 1]
+        y1 = fv[base + 4]
+        y2 = fv[base + 7]
+        valid = fv[base + 2] > zero and fv[base + 5] > zero and fv[base + 8] > zero
+        xlo = wp.min(wp.min(x0, x1), x2) - grow
+        xhi = wp.max(wp.max(x0, x1), x2) + grow
+        ylo = wp.min(wp.min(y0, y1), y2) - grow
+        yhi = wp.max(wp.max(y0, y1), y2) + grow
+        o = 4 * bf
+        boxes[o] = xlo
+        boxes[o + 1] = xhi
+        boxes[o + 2] = ylo
+        boxes[o + 3] = yhi
+        # the same float64 operations in the same order as binning.face_pixel_ranges
+        s = wp.float64(scale)
+        two = wp.float64(2.0)
+        one64 = wp.float64(1.0)
+        w64 = wp.float64(width)
+        h64 = wp.float64(height)
+        hm1 = wp.float64(height - 1)
+        lo = wp.float64(-1.0)
+        c0 = wp.max(int(wp.clamp(wp.floor((wp.float64(xlo) * s + w64 - one64) / two), lo, w64)), 0)
+        c1 = wp.min(int(wp.clamp(wp.ceil((wp.float64(xhi) * s + w64 - one64) / two), lo, w64)), width - 1)
+        r0 = wp.max(int(wp.clamp(wp.floor((hm1 - wp.float64(yhi) * s) / two), lo, h64)), 0)
+        r1 = wp.min(int(wp.clamp(wp.ceil((hm1 - wp.float64(ylo) * s) / two), lo, h64)), height - 1)
+        n = int(0)  # noqa: UP018
+        if not valid or c1 < c0 or r1 < r0:
+            c1 = c0 - 1
+            r1 = r0 - 1
+        else:
+            n = (c1 / tile_size - c0 / tile_size + 1) * (r1 / tile_size - r0 / tile_size + 1)
+        ranges[o] = c0
+        ranges[o + 1] = c1
+        ranges[o + 2] = r0
+        ranges[o + 3] = r1
+        n_tiles[bf] = n
+
+    @wp.kernel(enable_backward=False)
+    def tile_entries(
+        ranges: wp.array(dtype=wp.int32),
+        ends: wp.array(dtype=wp.int64),
+        n_faces: int,
+        tile_size: int,
+        tiles_x: int,
+        tiles_y: int,
+        keys: wp.array(dtype=wp.int32),
+        faces: wp.array(dtype=wp.int32),
+    ):
+        """Face bf's tile entries (tile key (b TY + ty) TX + tx, face f) at [ends[bf-1], ends[bf]),
+        tile rows then columns, as binning.tile_bins enumerates them before its stable sort."""
+        bf = wp.tid()
+        end = ends[bf]
+        start = wp.int64(0)
+        if bf > 0:
+            start = ends[bf - 1]
+        if end == start:
+            return
+        b = bf / n_faces
+        f = bf - b * n_faces
+        o = 4 * bf
+        tc0 = ranges[o] / tile_size
+        tc1 = ranges[o + 1] / tile_size
+        tr0 = ranges[o + 2] / tile_size
+        tr1 = ranges[o + 3] / tile_size
+        e = start
+        for ty in range(tr0, tr1 + 1):
+            for tx in range(tc0, tc1 + 1):
+                keys[e] = (b * tiles_y + ty) * tiles_x + tx
+                faces[e] = f
+                e += wp.int64(1)
+
+    @wp.kernel(enable_backward=False)
     def forward(
         fv: wp.array(dtype=T),
         boxes: wp.array(dtype=T),
@@ -582,7 +673,7 @@ def _build(T):
             grad_fv[base + 3 + k] = g1[k]
             grad_fv[base + 6 + k] = g2[k]
 
-    return {"forward": forward, "backward": backward, "vec3": vec3}
+    return {"forward": forward, "backward": backward, "face_setup": face_setup, "tile_entries": tile_entries, "vec3": vec3}
 
 
 # Both scalar types are built at import, always in the same order: warp hashes a module over all of
@@ -591,5 +682,5 @@ _KERNELS = {wp.float32: _build(wp.float32), wp.float64: _build(wp.float64)}
 
 
 def kernels(scalar_type) -> dict:
-    """{"forward", "backward", "vec3"} for ``wp.float32`` or ``wp.float64``."""
+    """{"forward", "backward", "face_setup", "tile_entries", "vec3"} for ``wp.float32`` or ``wp.float64``."""
     return _KERNELS[scalar_type]
