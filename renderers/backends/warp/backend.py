@@ -214,7 +214,7 @@ class _Setup:
     (tests/test_warp_backend.py compares all three with binning's torch versions).
     """
 
-    def __init__(self, fv: torch.Tensor, settings: RasterSettings, launch: "_Launcher", kern: dict):
+    def __init__(self, fv: torch.Tensor, settings: RasterSettings, launch: _Launcher, kern: dict):
         b, f = fv.shape[:2]
         n_bf = b * f
         dev = fv.device
