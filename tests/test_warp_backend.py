@@ -310,3 +310,21 @@ def test_setup_kernels_match_binning(dtype, device):
     assert (got.tiles_x, got.tiles_y, got.tile_size) == (ref.tiles_x, ref.tiles_y, ref.tile_size)
     assert torch.equal(got.offsets, ref.offsets) and torch.equal(got.faces, ref.faces)
     assert ref.faces.numel() > 0 and (ranges.reshape(-1, 4)[:, 1] < ranges.reshape(-1, 4)[:, 0]).any()
+
+
+@pytest.mark.parametrize("mode", [MODES[0], MODES[-1], ("euclidean", "sum", "hard", "surface", False)], ids=_mode_id)
+def test_backward_row_bands_match_one_thread_per_face(mode, monkeypatch):
+    """The CUDA layout of the backward (one thread per face and row band, sums by atomics) run on
+    the CPU gives the gradients of one thread per face, to rounding."""
+    from renderers.backends.warp import backend
+
+    s = settings_for(mode, image_size=(20, 24))
+    fv, tex = scene(b=2, f=12, texture_type=mode[3], seed=5, spread=1.2)
+    up = torch.randn(2, 4, 20, 24, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    whole = render_and_grads(fv, tex, s, "warp", up)
+    monkeypatch.setattr(backend, "_rows_per_thread", lambda height, device: 1)
+    banded = render_and_grads(fv, tex, s, "warp", up)
+    assert torch.equal(whole[0], banded[0])
+    for a, b, what in zip(banded[1:], whole[1:], ("d/d face_vertices", "d/d textures")):
+        assert b.abs().sum() > 0
+        _close(a, b, 1e-12, 1e-10, what)

@@ -4,11 +4,12 @@
   ``renderers.binning.tile_bins``) and the hand-written backward kernel (one thread per face over
   the pixels of its grown box), for float32 and float64.
 - ``backend.py``: the renderer object, the ``torch.autograd.Function`` and the launches
-  (zero-copy through ``wp.from_torch``; CPU launches split over threads, see ``threads()``).
+  (zero-copy array descriptors; CPU launches split over threads, see ``threads()``).
 
 Importing this package registers the backend; warp itself is imported only by the loader, so
 ``import renderers`` works without it. Deterministic: every output and gradient element is
-written by a single kernel thread (no atomics), on CPU and CUDA.
+summed in a fixed order on the CPU; on CUDA the backward's threads of one face add with atomics
+(deterministic to rounding only).
 """
 
 from __future__ import annotations

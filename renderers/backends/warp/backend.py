@@ -6,8 +6,9 @@ stream. On CPU a warp launch runs on one thread, and warp releases the GIL while
 each launch is split over ``threads()`` Python threads: the forward over disjoint ranges of pixels
 (balanced by the faces binned to their tiles), the backward over disjoint ranges of faces
 (balanced by the pixels of their grown boxes). Every output element is written by one kernel
-thread only, so results and gradients are bit-identical run to run, whatever the thread count
-and on CUDA as well (no atomics anywhere).
+thread only on the CPU, so results and gradients are bit-identical run to run, whatever the
+thread count. On CUDA the forward is as deterministic; the backward runs a thread per face and
+band of rows (``_rows_per_thread``) that add into the face's gradients with atomics.
 """
 
 from __future__ import annotations
@@ -117,14 +118,16 @@ class _Launcher:
         self.device = device
         self.wp_device, self.stream = _device_and_stream(device)
 
-    def __call__(self, kernel, bounds: list[tuple[int, int]], inputs_for) -> None:
-        """bounds: [(lo, hi)] chunks of the launch index; inputs_for(lo) -> the kernel's inputs."""
+    def __call__(self, kernel, bounds: list[tuple[int, int]], inputs_for, inner: int | None = None) -> None:
+        """bounds: [(lo, hi)] chunks of the launch index; inputs_for(lo) -> the kernel's inputs;
+        inner: the size of a second launch dimension (not split), for 2-D kernels."""
         bounds = [(lo, hi) for lo, hi in bounds if hi > lo]
         if not bounds:
             return
 
         def launch(lo, hi):
-            wp.launch(kernel, dim=hi - lo, inputs=inputs_for(lo), device=self.wp_device, stream=self.stream)
+            dim = hi - lo if inner is None else (hi - lo, inner)
+            wp.launch(kernel, dim=dim, inputs=inputs_for(lo), device=self.wp_device, stream=self.stream)
 
         key = (kernel.key, str(self.wp_device))
         if key not in _loaded:  # first launch compiles or loads the module: once, on this thread
@@ -302,7 +305,7 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor)
     b, f = fv.shape[:2]
     dev, dt = fv.device, fv.dtype
     kern = K.kernels(_scalar(dt))
-    grad_fv = torch.empty_like(fv)
+    grad_fv = torch.zeros_like(fv)
     grad_tex = torch.zeros_like(tex)
     texels = tex.shape[2]
     s = settings
@@ -316,8 +319,22 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor)
     ]  # fmt: skip
     tail = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32),
             _wp(grad_rgba.contiguous().reshape(-1), T), _wp(grad_fv.reshape(-1), T), _wp(grad_tex.reshape(-1), T)]  # fmt: skip
-    _Launcher(dev)(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev), lambda lo: head + scalars + [lo] + tail)
+    # CPU: one thread per face (launches split over cores by faces). CUDA: one thread per face and
+    # band of rows of its box, so that big faces spread over many threads (sums by atomics)
+    rows = _rows_per_thread(s.height, dev)
+    bands = -(-s.height // rows)
+    _Launcher(dev)(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev),
+                   lambda lo: head + scalars + [lo, rows] + tail, inner=bands)  # fmt: skip
     return grad_fv, grad_tex
+
+
+def _rows_per_thread(height: int, device: torch.device) -> int:
+    """Rows of a face's box one backward thread walks: all of them on CPU (one thread per face,
+    nothing shared between threads), 1 or 2 on CUDA (threads of one face add into its gradients
+    with atomics; threads past the box's last row return at once)."""
+    if device.type != "cuda":
+        return max(height, 1)
+    return 1 if height <= 256 else 2
 
 
 _backgrounds: dict = {}
@@ -363,7 +380,7 @@ class WarpRenderer:
     name = "warp"
     devices = ("cpu", "cuda")
     supports_float64 = True
-    deterministic = ("cpu", "cuda")  # every output and gradient element is written by one thread
+    deterministic = ("cpu",)  # CPU: every element written by one thread; CUDA: backward atomics
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
         """face_vertices (B, F, 3, 3), textures (B, F, R*R, 3) or (B, F, 3, 3) -> rgba (B, 4, H, W).

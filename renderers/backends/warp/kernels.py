@@ -11,10 +11,13 @@ term by term:
 - ``backward``: one thread per face (face-major); it walks the pixels of the face's grown box
   (``binning.face_pixel_ranges``), recomputes the pair's terms and adds its hand-derived
   contribution to dLoss/d(corners) in registers and to dLoss/d(texels) of its own face. A face's
-  gradients are written by exactly one thread, in a fixed pixel order: no atomics, so gradients
-  are bit-identical run to run on CPU and CUDA alike.
-- ``face_ranges`` is done in torch by ``binning``; the kernels apply the exact grown-box test
-  (``binning.in_grown_box``) per pair.
+  gradients are summed in a fixed pixel order. On CUDA the same kernel runs one thread per face and
+  band of rows of its box (big faces would otherwise leave most of the GPU idle) and the threads
+  of one face add into its gradients with atomics: gradients are bit-identical run to run on the
+  CPU, to rounding on CUDA.
+- ``face_setup`` / ``tile_entries``: per-face grown boxes, pixel ranges and tile entries (the
+  torch functions of ``binning`` are their reference).
+- the kernels apply the exact grown-box test (``binning.in_grown_box``) per pair.
 
 Modes are int kernel arguments (branches, not recompiles); sigma, gamma, image size, ... are
 arguments too, so each scalar type compiles once per process (then cached on disk by warp).
@@ -586,6 +589,7 @@ def _build(T):
         tex_mode: int,
         double_sided: int,
         face_offset: int,
+        rows_per_thread: int,
         rgba: wp.array(dtype=T),
         acc_in: wp.array(dtype=T),
         shift_in: wp.array(dtype=T),
@@ -595,13 +599,17 @@ def _build(T):
         grad_fv: wp.array(dtype=T),
         grad_tex: wp.array(dtype=T),
     ):
-        bf = wp.tid() + face_offset
+        i, chunk = wp.tid()
+        bf = i + face_offset
         b = bf // n_faces
         f = bf - b * n_faces
         c0 = int(ranges[4 * bf])
         c1 = int(ranges[4 * bf + 1])
-        r0 = int(ranges[4 * bf + 2])
-        r1 = int(ranges[4 * bf + 3])
+        # this thread's rows of the face's box: [ra, rb]
+        ra = int(ranges[4 * bf + 2]) + chunk * rows_per_thread
+        rb = wp.min(int(ranges[4 * bf + 3]), ra + rows_per_thread - 1)
+        if ra > rb:
+            return
         base = bf * 9
         tbase = bf * texels * 3
         v0 = load_corner(fv, base, 0)
@@ -611,7 +619,7 @@ def _build(T):
         g1 = vec3(zero, zero, zero)
         g2 = vec3(zero, zero, zero)
         hw = height * width
-        for r in range(r0, r1 + 1):
+        for r in range(ra, rb + 1):
             py = T(height - 1 - 2 * r) / T(scale)
             for c in range(c0, c1 + 1):
                 px = T(2 * c + 1 - width) / T(scale)
@@ -655,23 +663,23 @@ def _build(T):
                     for k in range(3):
                         t = tbase + 3 * k
                         gwn[k] = gc[0] * tex[t] + gc[1] * tex[t + 1] + gc[2] * tex[t + 2]
-                        grad_tex[t] = grad_tex[t] + wn[k] * gc[0]
-                        grad_tex[t + 1] = grad_tex[t + 1] + wn[k] * gc[1]
-                        grad_tex[t + 2] = grad_tex[t + 2] + wn[k] * gc[2]
+                        wp.atomic_add(grad_tex, t, wn[k] * gc[0])
+                        wp.atomic_add(grad_tex, t + 1, wn[k] * gc[1])
+                        wp.atomic_add(grad_tex, t + 2, wn[k] * gc[2])
                 elif gc[0] != zero or gc[1] != zero or gc[2] != zero:
                     t = tbase + 3 * texel_of(wn, tex_r)
-                    grad_tex[t] = grad_tex[t] + gc[0]
-                    grad_tex[t + 1] = grad_tex[t + 1] + gc[1]
-                    grad_tex[t + 2] = grad_tex[t + 2] + gc[2]
+                    wp.atomic_add(grad_tex, t, gc[0])
+                    wp.atomic_add(grad_tex, t + 1, gc[1])
+                    wp.atomic_add(grad_tex, t + 2, gc[2])
                 if ga != zero or gzp != zero or gwn[0] != zero or gwn[1] != zero or gwn[2] != zero:
                     e0, e1, e2 = geom_bwd(v0, v1, v2, px, py, sigma, dist_mode, ga, gzp, gwn)
                     g0 += e0
                     g1 += e1
                     g2 += e2
         for k in range(3):
-            grad_fv[base + k] = g0[k]
-            grad_fv[base + 3 + k] = g1[k]
-            grad_fv[base + 6 + k] = g2[k]
+            wp.atomic_add(grad_fv, base + k, g0[k])
+            wp.atomic_add(grad_fv, base + 3 + k, g1[k])
+            wp.atomic_add(grad_fv, base + 6 + k, g2[k])
 
     return {"forward": forward, "backward": backward, "face_setup": face_setup, "tile_entries": tile_entries, "vec3": vec3}
 
