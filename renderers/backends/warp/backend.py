@@ -1,7 +1,7 @@
 """The Warp renderer: tile-binned forward kernel, face-major hand-written backward kernel.
 
 Imported only by the loader in ``__init__.py`` (it imports warp). Tensors are shared with warp
-zero-copy (``wp.from_torch``); a CUDA tensor is computed on its own GPU, on torch's current
+zero-copy (array descriptors of their memory); a CUDA tensor is computed on its own GPU, on torch's current
 stream. On CPU a warp launch runs on one thread, and warp releases the GIL while it runs, so
 each launch is split over ``threads()`` Python threads: the forward over disjoint ranges of pixels
 (balanced by the faces binned to their tiles), the backward over disjoint ranges of faces
