@@ -14,6 +14,7 @@ plots into ``--out`` and prints the table and the targets' PASS/FAIL lines on st
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -52,6 +53,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/results/<device>[-quick]/)")
     p.add_argument("--list", action="store_true", help="list the cases and exit")
+    p.add_argument("--plots-from", default=None, metavar="BENCH_JSON",
+                   help="only write the plots of an earlier run's bench.json (e.g. one made without matplotlib) into --out")
 
 
 def add_bench_command(subparsers) -> argparse.ArgumentParser:
@@ -78,6 +81,16 @@ def _backends(arg: str | None, device: str) -> tuple[list[str], dict]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plots_from:
+        src = Path(args.plots_from)
+        if not src.is_file():
+            raise SystemExit(f"vmr bench: --plots-from {src}: no such file")
+        records = json.loads(src.read_text())["cases"]
+        out = Path(args.out) if args.out else src.parent
+        out.mkdir(parents=True, exist_ok=True)
+        plots = R.write_plots(records, out)
+        print("wrote " + ", ".join(str(p) for p in plots))
+        return 0
     if args.threads:
         torch.set_num_threads(args.threads)
     specs = C.standard_specs(tiny=True) if args.tiny else (C.quick_specs() if args.quick else C.standard_specs(device=args.device))
@@ -143,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
     p3d = R.pytorch3d_text(records)
     lm = machine
     header = (
-        f"# vmr bench ({dev_name})\n\n{lm['cpu_model']}, {lm['cpus_usable']} CPUs, torch {lm['torch']} "
+        f"# vmr bench ({dev_name})\n\n" + (f"{lm['cuda_device']} (CUDA {lm.get('cuda_version')}), " if "cuda_device" in lm else "")
+        + f"{lm['cpu_model']}, {lm['cpus_usable']} CPUs, torch {lm['torch']} "
         f"({lm['torch_threads']} threads), warp {lm['warp']}, drjit {lm['drjit']}; device {device}; "
         f"backends: {', '.join(backends)}; load average at start {tuple(round(x, 1) for x in lm['loadavg_start'])}, "
         f"end {tuple(round(x, 1) for x in payload['machine']['loadavg_end'])}; {payload['elapsed_s']:.0f} s\n\n"
