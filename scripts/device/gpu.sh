@@ -9,7 +9,8 @@
 #   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py):
 #        TEST_K=warp BACKENDS=torch,warp bash scripts/device/gpu.sh stage install conformance bench fit
 #
-# Other steps: profile (scripts/device/profile_call.py: wall vs GPU time per call, host cProfile).
+# Other steps: profile (scripts/device/profile_call.py: wall vs GPU time per call, host cProfile);
+# pack (everything under $OUT into $OUT/results.tgz, last: the device tool returns few files).
 #
 # Consecutive calls must come while the machine is still warm (it keeps /tmp about 30 s after a call).
 # Results go to $OUT (fetched back by the device tool) and are then committed under benchmarks/results/cuda/.
@@ -59,6 +60,12 @@ step_conformance() {
         2>&1 | tee "$OUT/conformance_cuda.log" | tail -40
 }
 
+step_units() {
+    # the backends' own CUDA tests (CUDA against CPU, the warp culling kernels on the GPU)
+    timeout ${UNITS_TIMEOUT:-200} python3 -m pytest -q -ra -p no:cacheprovider tests/test_warp_backend.py tests/test_drjit_backend.py \
+        -k "cuda" 2>&1 | tee "$OUT/units_cuda.log" | tail -15
+}
+
 step_bench() {
     local plots=""
     python3 -c "import matplotlib" 2>/dev/null || plots="--no-plots"
@@ -75,6 +82,13 @@ step_profile() {
 step_fit() {
     timeout ${FIT_TIMEOUT:-120} python3 -m benchmarks.bm_fit_step --device cuda --sizes 128,256 --views 8 ${BACKENDS:+--backends $BACKENDS} \
         --json "$OUT/fit_step_cuda.json" 2>&1 | tee "$OUT/fit_step_cuda.md" | tail -12
+}
+
+step_pack() {
+    # the device tool brings back a few files per call: everything in one archive
+    (cd "$OUT" && find . -type f ! -name results.tgz | sort > /tmp/vmr_packed.txt && tar czf results.tgz -T /tmp/vmr_packed.txt \
+        && xargs rm -f < /tmp/vmr_packed.txt && find . -mindepth 1 -type d -empty -delete)
+    ls -la "$OUT"
 }
 
 failed=0
