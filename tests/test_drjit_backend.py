@@ -243,14 +243,18 @@ def test_probe_rejects_old_or_missing_llvm():
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_cuda_matches_cpu():
-    fv = scene(2, torch.float32, seed=2)
+    """drjit on CUDA against drjit on the CPU (float32), or, where the LLVM backend is missing
+    (a GPU machine without libLLVM), against the torch backend on the CPU in float64."""
+    on_cpu = "cpu" in renderers.get("drjit").devices
+    dtype, tol = (torch.float32, 1e-3) if on_cpu else (torch.float64, 1e-7)
+    fv = scene(2, dtype, seed=2)
     tex = textures_for(fv, "surface")
     s = renderers.RasterSettings(image_size=32, sigma=1e-4, gamma=1e-3)
-    up = torch.randn(2, 4, 32, 32)
-    cpu = _run("drjit", fv, tex, s, up)
+    up = torch.randn(2, 4, 32, 32, dtype=dtype)
+    cpu = _run("drjit" if on_cpu else "torch", fv, tex, s, up)
     gpu = _run("drjit", fv.cuda(), tex.cuda(), s, up.cuda())
-    assert float((gpu[0].cpu() - cpu[0]).abs().max()) < 1e-3
-    assert _rel(gpu[1].cpu(), cpu[1]) < 1e-3 and _rel(gpu[2].cpu(), cpu[2]) < 1e-3
+    assert float((gpu[0].cpu() - cpu[0]).abs().max()) < tol
+    assert _rel(gpu[1].cpu(), cpu[1]) < tol and _rel(gpu[2].cpu(), cpu[2]) < tol
 
 
 def test_float64_is_computed_in_float64():

@@ -278,8 +278,14 @@ def test_cuda_matches_cpu():
     cpu = render_and_grads(fv, tex, s, "warp", up)
     gpu = render_and_grads(fv.cuda(), tex.cuda(), s, "warp", up.cuda())
     assert gpu[0].device.type == "cuda"
-    for a, b in zip(gpu, cpu):
-        _close(a.cpu(), b, 1e-10, 1e-9, "cuda vs cpu")
+    where = (gpu[0].cpu() - cpu[0]).abs() > 1e-9
+    if where.any():  # say where, and what torch on the GPU gives there
+        ref = render_and_grads(fv.cuda(), tex.cuda(), s, "torch", up.cuda())[0].cpu()
+        idx = where.nonzero()[:8].tolist()
+        rows = [(i, float(gpu[0][tuple(i)]), float(cpu[0][tuple(i)]), float(ref[tuple(i)])) for i in idx]
+        pytest.fail(f"rgba differs at {int(where.sum())} values; (index, warp cuda, warp cpu, torch cuda): {rows}")
+    for a, b, what in zip(gpu[1:], cpu[1:], ("d/d face_vertices", "d/d textures")):
+        _close(a.cpu(), b, 1e-10, 1e-9, f"{what}: cuda vs cpu")
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

@@ -118,15 +118,15 @@ class _Launcher:
         self.device = device
         self.wp_device, self.stream = _device_and_stream(device)
 
-    def __call__(self, kernel, bounds: list[tuple[int, int]], inputs_for, inner: int | None = None) -> None:
+    def __call__(self, kernel, bounds: list[tuple[int, int]], inputs_for, outer: int | None = None) -> None:
         """bounds: [(lo, hi)] chunks of the launch index; inputs_for(lo) -> the kernel's inputs;
-        inner: the size of a second launch dimension (not split), for 2-D kernels."""
+        outer: the size of a slower launch dimension in front of it (not split), for 2-D kernels."""
         bounds = [(lo, hi) for lo, hi in bounds if hi > lo]
         if not bounds:
             return
 
         def launch(lo, hi):
-            dim = hi - lo if inner is None else (hi - lo, inner)
+            dim = hi - lo if outer is None else (outer, hi - lo)
             wp.launch(kernel, dim=dim, inputs=inputs_for(lo), device=self.wp_device, stream=self.stream)
 
         key = (kernel.key, str(self.wp_device))
@@ -231,7 +231,9 @@ class _Setup:
         args = [fv_d, h, w, settings.scale, settings.sqrt_threshold, ts] + outs
         launch(kern["face_setup"], [(0, n_bf)], lambda lo: args)
         ends = torch.cumsum(n_tiles, 0)  # int64
-        total = int(ends[-1])
+        rows = self.ranges.view(n_bf, 4)
+        # one read-back for both: the tile entries to allocate, the backward's longest box
+        total, self.max_rows = torch.stack((ends[-1], (rows[:, 3] - rows[:, 2]).max().long() + 1)).tolist()
         if total >= 2**31:
             raise ValueError(f"{total} tile-face entries exceed int32; render fewer or smaller images")
         keys = torch.empty(total, dtype=torch.int32, device=dev)
@@ -297,10 +299,11 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     return rgba, acc, shift, den, winner, depth, setup
 
 
-def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor):
+def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor, max_rows: int):
     """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex).
 
-    saved: (rgba, acc, shift, den, winner, boxes, ranges) of the forward."""
+    saved: (rgba, acc, shift, den, winner, boxes, ranges) of the forward; max_rows: the most rows
+    of any face's pixel range."""
     rgba, acc, shift, den, winner, boxes, ranges = saved
     b, f = fv.shape[:2]
     dev, dt = fv.device, fv.dtype
@@ -317,14 +320,15 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor)
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near,
         dist, alpha, rgb, tmode, ds,
     ]  # fmt: skip
+    grad_rgba = grad_rgba.contiguous()  # (kept referenced until the launch: descriptors hold no reference)
     tail = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32),
-            _wp(grad_rgba.contiguous().reshape(-1), T), _wp(grad_fv.reshape(-1), T), _wp(grad_tex.reshape(-1), T)]  # fmt: skip
+            _wp(grad_rgba.reshape(-1), T), _wp(grad_fv.reshape(-1), T), _wp(grad_tex.reshape(-1), T)]  # fmt: skip
     # CPU: one thread per face (launches split over cores by faces). CUDA: one thread per face and
     # band of rows of its box, so that big faces spread over many threads (sums by atomics)
     rows = _rows_per_thread(s.height, dev)
-    bands = -(-s.height // rows)
+    bands = max(-(-max_rows // rows), 1)
     _Launcher(dev)(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev),
-                   lambda lo: head + scalars + [lo, rows] + tail, inner=bands)  # fmt: skip
+                   lambda lo: head + scalars + [lo, rows] + tail, outer=bands)  # fmt: skip
     return grad_fv, grad_tex
 
 
@@ -356,7 +360,7 @@ class _Rasterize(torch.autograd.Function):
         fv = face_vertices.detach().contiguous()
         tex = textures.detach().contiguous()
         rgba, acc, shift, den, winner, _, setup = _forward(fv, tex, settings)
-        ctx.settings = settings
+        ctx.settings, ctx.max_rows = settings, setup.max_rows
         ctx.save_for_backward(fv, tex, rgba, acc, shift, den, winner, setup.boxes, setup.ranges)
         return rgba
 
@@ -366,7 +370,7 @@ class _Rasterize(torch.autograd.Function):
         fv, tex, *saved = ctx.saved_tensors
         if not (ctx.needs_input_grad[0] or ctx.needs_input_grad[1]):
             return None, None, None
-        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, saved, grad_rgba)
+        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, saved, grad_rgba, ctx.max_rows)
         return (
             grad_fv if ctx.needs_input_grad[0] else None,
             grad_tex if ctx.needs_input_grad[1] else None,

@@ -599,7 +599,9 @@ def _build(T):
         grad_fv: wp.array(dtype=T),
         grad_tex: wp.array(dtype=T),
     ):
-        i, chunk = wp.tid()
+        # bands are the slow launch dimension: neighbouring threads work on different faces, so the
+        # atomics of one CUDA warp go to different addresses
+        chunk, i = wp.tid()
         bf = i + face_offset
         b = bf // n_faces
         f = bf - b * n_faces
