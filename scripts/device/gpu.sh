@@ -6,7 +6,9 @@
 #   device call 1 (carry .whl/wparts/warp.part00 .whl/dj .whl/py): torch and drjit first
 #        TEST_K="not warp" BACKENDS=torch,drjit bash scripts/device/gpu.sh stage install conformance bench fit
 #   device call 2 (carry .whl/wparts/warp.part01):     bash scripts/device/gpu.sh stage
-#   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py):
+#   device call 3 (carry .whl/wparts/warp.part02 .whl/dj .whl/py), e.g. everything at once:
+#        bash scripts/device/gpu.sh stage install conformance units bench fit pack profile pack
+#   or in two halves:
 #        TEST_K=warp BACKENDS=torch,warp bash scripts/device/gpu.sh stage install conformance bench fit
 #
 # Other steps: profile (scripts/device/profile_call.py: wall vs GPU time per call, host cProfile);
@@ -86,7 +88,10 @@ step_fit() {
 
 step_pack() {
     # the device tool brings back a few files per call: everything in one archive
-    (cd "$OUT" && find . -type f ! -name results.tgz | sort > /tmp/vmr_packed.txt && tar czf results.tgz -T /tmp/vmr_packed.txt \
+    # (may run more than once in a call: each run packs what is new into an archive of its own)
+    local n=$(ls "$OUT"/results_*.tgz 2>/dev/null | wc -l)
+    (cd "$OUT" && find . -type f ! -name 'results_*.tgz' | sort > /tmp/vmr_packed.txt && [ -s /tmp/vmr_packed.txt ] \
+        && tar czf "results_$n.tgz" -T /tmp/vmr_packed.txt \
         && xargs rm -f < /tmp/vmr_packed.txt && find . -mindepth 1 -type d -empty -delete)
     ls -la "$OUT"
 }
