@@ -72,13 +72,13 @@ def _seg(ax, ay, bx, by, px, py):
     return d2, bwd
 
 
-def pixel_factors(t, st, grads, settings, n_faces: int):
-    """Per-pixel factors of the pair backward (one small kernel)."""
+def pixel_factors(t, st, grads, settings, n_faces_f):
+    """Per-pixel factors of the pair backward (one small kernel). n_faces_f: F as an opaque Float."""
     gr, gg, gb, ga = grads
     if settings.alpha_mode == "prod":
         ka = ga * dr.exp(st.acc)
     else:
-        ka = ga / dr.opaque(t.Float, float(n_faces))
+        ka = ga / n_faces_f
     inv = 1.0 / st.s0
     u = (gr * inv, gg * inv, gb * inv)
     wv = (gr * st.rgb[0] + gg * st.rgb[1] + gb * st.rgb[2]) * inv
@@ -86,26 +86,51 @@ def pixel_factors(t, st, grads, settings, n_faces: int):
     return ka, u, wv
 
 
-def pair_backward(t, fv, tex, pairs: K.Pairs, st, grads, settings, c: K.Consts, n_faces: int, texels: int,
-                  want_fv: bool, want_tex: bool):  # fmt: skip
-    """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays.
+def _backward_phase(static, fv, tex, pairs: K.Pairs, sel_rgb, sel_alpha, acc, shift, s0, rgb, g, c: K.Consts,
+                    dims: K.Dims):  # fmt: skip
+    """The pair backward as a frozen phase (``kernels.run``): (grad of fv, grad of tex), each
+    where asked for. g: the flat (B, 4, H, W) output gradient; sel_rgb / sel_alpha: None where
+    no pair is in the set (or, for sel_alpha, where fv needs no gradient). The gradients are
+    allocated here (memsets of the recorded sizes: the sizes are part of ``static``); targets
+    passed in would be copied on every replay (Dr.Jit copies a scatter target that is also
+    referenced elsewhere)."""
+    t, modes, n_pixels, hw, texels, n_fv, n_tex, want_fv, want_tex = static
+    F = t.Float
+    gfv = dr.zeros(F, n_fv) if want_fv else None
+    gtex = dr.zeros(F, n_tex) if want_tex else None
+    dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
+    base = K.plane_index(t, dims, n_pixels, hw)
+    grads = [dr.gather(F, g, base + dims.planes[k - 1] if k else base) for k in range(4)]
+    st = K.PixelState(pairs, K._crop(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha)
+    ka, u, wv = pixel_factors(t, st, grads, modes, dims.n_faces_f)
+    if sel_alpha is not None:
+        _alpha_pairs(t, fv, gfv, _subset(t, pairs, sel_alpha), ka, modes, c)
+        dr.eval(gfv)
+    if sel_rgb is not None:
+        _rgb_pairs(t, fv, tex, gfv, gtex, _subset(t, pairs, sel_rgb), st, ka, u, wv, modes, c, texels)
+    return tuple(x for x in (gfv, gtex) if x is not None)
 
-    Two kernels: the pairs that reach RGB (``st.sel_rgb``: the full chain) and those kept for
-    alpha only (``st.sel_alpha``: coverage only, no depth / colour / barycentric terms). The
+
+def pair_backward(t, fv, tex, st: K.PixelState, g, settings, c: K.Consts, dims: K.Dims, n_pixels: int,
+                  texels: int, want_fv: bool, want_tex: bool):  # fmt: skip
+    """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays, from the
+    forward's :class:`kernels.PixelState` and g, the flat (B, 4, H, W) output gradient.
+
+    Two pair kernels: the pairs that reach RGB (``st.sel_rgb``: the full chain) and those kept
+    for alpha only (``st.sel_alpha``: coverage only, no depth / colour / barycentric terms). The
     forward pass's classification is reused as is (no test is repeated here)."""
     F = t.Float
-    gfv = dr.zeros(F, dr.width(fv)) if want_fv else None
-    gtex = dr.zeros(F, dr.width(tex)) if want_tex else None
-    if dr.width(pairs.bf) == 0:
-        return gfv, gtex
-    dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
-    ka, u, wv = pixel_factors(t, st, grads, settings, n_faces)
-    if want_fv and dr.width(st.sel_alpha) > 0:
-        _alpha_pairs(t, fv, gfv, _subset(t, pairs, st.sel_alpha), ka, settings, c)
-        dr.eval(gfv)
-    if dr.width(st.sel_rgb) > 0:
-        _rgb_pairs(t, fv, tex, gfv, gtex, _subset(t, pairs, st.sel_rgb), st, ka, u, wv, settings, c, texels)
-    return gfv, gtex
+    if st.pairs is None:
+        return (dr.zeros(F, dr.width(fv)) if want_fv else None), (dr.zeros(F, dr.width(tex)) if want_tex else None)
+    n_rgb, n_alpha = dr.width(st.sel_rgb), (dr.width(st.sel_alpha) if want_fv else 0)
+    sel_rgb = st.sel_rgb if n_rgb else None
+    sel_alpha = st.sel_alpha if n_alpha else None
+    widths = (dr.width(st.pairs.bf),) + ((n_rgb,) if n_rgb else ()) + ((n_alpha,) if n_alpha else ())
+    hw = settings.height * settings.width
+    static = (t, K.modes_of(settings), n_pixels, hw, texels, dr.width(fv), dr.width(tex), want_fv, want_tex)
+    out = list(K.run(_backward_phase, static, fv, tex, st.pairs, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
+                     st.rgb, g, c, dims, widths=widths))  # fmt: skip
+    return (out.pop(0) if want_fv else None), (out.pop(0) if want_tex else None)
 
 
 def _subset(t, pairs: K.Pairs, sel):

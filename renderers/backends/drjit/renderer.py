@@ -7,7 +7,8 @@ the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and
 pass is the hand-written pair kernels of ``backward.py``. For the other modes the forward pass
 records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward
 pass sets the output gradients on it and traverses it once (a second backward through the same
-graph re-runs the forward first).
+graph re-runs the forward first). Without an AD graph the output crosses as one (B, 4, H, W)
+Dr.Jit array.
 """
 
 from __future__ import annotations
@@ -45,22 +46,27 @@ def _texels(textures: torch.Tensor, settings: RasterSettings) -> int:
     return int(round(textures.shape[2] ** 0.5))
 
 
+def _check_sizes(face_vertices: torch.Tensor, settings: RasterSettings) -> None:
+    b, f = face_vertices.shape[:2]
+    h, w = settings.height, settings.width
+    if b * f * 9 > _UINT32_LIMIT or b * h * w > _UINT32_LIMIT:
+        raise ValueError(f"{b} x {f} faces at {h}x{w} px exceed 32-bit indices; render fewer images")
+    if b * f * h * w > _UINT32_LIMIT:  # the number of candidate lanes could overflow 32 bits: check it
+        # (cheap upper bound from the binning ranges, in torch)
+        if int(binning.pair_counts(face_vertices.detach(), settings).sum()) > _UINT32_LIMIT:
+            raise ValueError("too many pixel-face candidates for 32-bit indices; render fewer images")
+
+
 def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c: K.Consts, fv=None) -> K.Pairs:
     """Pixel-face pairs passing the exact grown-box test, expanded from each face's conservative
     pixel box and tested in Dr.Jit (``K.face_box_pairs``). ``fv``: the flat Dr.Jit copy of
     face_vertices if there is one already (it is detached here)."""
     b, f = face_vertices.shape[:2]
-    h, w = settings.height, settings.width
-    if b * f * 9 > _UINT32_LIMIT or b * h * w > _UINT32_LIMIT:
-        raise ValueError(f"{b} x {f} faces at {h}x{w} px exceed 32-bit indices; render fewer images")
+    _check_sizes(face_vertices, settings)
     if fv is None:
         fv = _to_dr(t.Float, face_vertices)
-    if b * f * h * w > _UINT32_LIMIT:  # the number of candidate lanes could overflow 32 bits: check it
-        # (cheap upper bound from the binning ranges, in torch)
-        if int(binning.pair_counts(face_vertices.detach(), settings).sum()) > _UINT32_LIMIT:
-            raise ValueError("too many pixel-face candidates for 32-bit indices; render fewer images")
     _sync_torch(face_vertices.device)  # Dr.Jit reads fv on its own stream
-    pairs = K.face_box_pairs(t, dr.detach(fv), c, b * f, f, h, w)
+    pairs = K.face_box_pairs(t, dr.detach(fv), c, b * f, f, settings.height, settings.width)
     if pairs is None:  # no pair: sizes-0 arrays would not mix with the opaque scalars
         return K.Pairs(dr.zeros(t.UInt32, 0), dr.zeros(t.UInt32, 0), dr.zeros(t.Float, 0), dr.zeros(t.Float, 0))
     return pairs
@@ -78,7 +84,11 @@ def _ieee(device: torch.device, dtype: torch.dtype):
 
 
 class _Forward:
-    """One forward evaluation in Dr.Jit (optionally recording AD), kept for the backward pass."""
+    """One forward evaluation in Dr.Jit (optionally recording AD), kept for the backward pass.
+
+    The common modes (``backward.supported``) take ``kernels.forward`` (frozen phases, no AD
+    graph; the hand-written backward where torch asks for gradients); the other modes
+    ``kernels.rasterize``, recording Dr.Jit's AD graph where torch asks for gradients."""
 
     def __init__(self, face_vertices, textures, settings: RasterSettings, grad_fv: bool, grad_tex: bool):
         self.shape = face_vertices.shape
@@ -89,44 +99,61 @@ class _Forward:
         t = K.types_for(self.device.type, self.dtype == torch.float64)
         self.t = t
         texels = _texels(textures, settings)
-        tex_per_face = 3 if settings.texture_type == "vertex" else texels * texels
-        c = K.make_consts(t, settings, texels)
+        self.tex_per_face = 3 if settings.texture_type == "vertex" else texels * texels
+        self.c = c = K.make_consts(t, settings, texels)
         b, f = self.shape[:2]
-        n_pixels = b * settings.height * settings.width
+        self.n_pixels = n_pixels = b * settings.height * settings.width
         self.fv = _to_dr(t.Float, face_vertices)
-        with _ieee(self.device, self.dtype):
-            pairs = _pairs(t, face_vertices, settings, c)
         self.tex = _to_dr(t.Float, textures)
-        # the common modes get a hand-written backward (backward.py); the rest Dr.Jit's AD
-        self.hand = (grad_fv or grad_tex) and HB.supported(settings)
         self.grad_fv, self.grad_tex = grad_fv, grad_tex
-        self.state = None
-        if self.hand:
-            self.state = K.PixelState()
-            self.pairs, self.c, self.n_faces, self.tex_per_face = pairs, c, f, tex_per_face
+        # the common modes get a hand-written backward (backward.py); the rest Dr.Jit's AD
+        fast = HB.supported(settings)
+        self.hand = (grad_fv or grad_tex) and fast
+        self.state = self.outs = None
+        if fast:
+            _check_sizes(face_vertices, settings)
+            self.dims = K.dims_for(t, b * f, f, settings.height, settings.width)
+            _sync_torch(self.device)  # Dr.Jit reads fv and tex on its own stream
+            with _ieee(self.device, self.dtype):
+                self.packed, self.state = K.forward(t, self.fv, self.tex, settings, c, self.dims, b * f, n_pixels,
+                                                    self.tex_per_face, self.hand)  # fmt: skip
         else:
+            with _ieee(self.device, self.dtype):
+                pairs = _pairs(t, face_vertices, settings, c, self.fv)
             if grad_fv:
                 dr.enable_grad(self.fv)
             if grad_tex:
                 dr.enable_grad(self.tex)
-        with _ieee(self.device, self.dtype):
-            self.outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, tex_per_face, self.state)
-            dr.eval(*self.outs, *([self.state.s0] if self.state is not None and self.state.s0 is not None else []))
+            with _ieee(self.device, self.dtype):
+                outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, self.tex_per_face)
+                if grad_fv or grad_tex:
+                    self.outs, self.packed = outs, None
+                    dr.eval(*outs)
+                else:  # no AD graph: one (B, 4, H, W) array for torch (no per-plane conversion, no stack)
+                    hw = settings.height * settings.width
+                    self.packed = K.pack(t, outs, K.dims_for(t, b * f, f, settings.height, settings.width), n_pixels, hw)
+                    dr.eval(self.packed)
         _sync_drjit(self.device)
         self.consumed = False
 
     def rgba(self) -> torch.Tensor:
         b, _ = self.shape[:2]
         h, w = self.settings.height, self.settings.width
+        if self.packed is not None:
+            # Dr.Jit's array as is: the backward keeps its own copies of what it needs, so what
+            # torch does to its output cannot reach them
+            x = self.packed.torch()
+            self.packed = None
+            return x.reshape(b, 4, h, w).to(self.dtype)
         planes = [o.torch().reshape(b, h, w) for o in self.outs]
         return torch.stack(planes, dim=1).to(self.dtype)
 
     def backward(self, grad_rgba: torch.Tensor):
         t = self.t
+        if self.hand:
+            return self._hand_backward(grad_rgba.detach().to(self.dtype).contiguous())  # (B, 4, H, W)
         g = grad_rgba.detach().to(self.dtype).transpose(0, 1).contiguous()  # (4, B, H, W)
         _sync_torch(self.device)
-        if self.hand:
-            return self._hand_backward(g)
         attached = []
         for k, out in enumerate(self.outs):
             if dr.grad_enabled(out):
@@ -151,10 +178,10 @@ class _Forward:
 
     def _hand_backward(self, g: torch.Tensor):
         t = self.t
-        grads = [_to_dr(t.Float, g[k]) for k in range(4)]
+        _sync_torch(self.device)
         with _ieee(self.device, self.dtype):
-            gfv, gtex = HB.pair_backward(t, self.fv, self.tex, self.pairs, self.state, grads, self.settings, self.c,
-                                         self.n_faces, self.tex_per_face, self.grad_fv, self.grad_tex)  # fmt: skip
+            gfv, gtex = HB.pair_backward(t, self.fv, self.tex, self.state, _to_dr(t.Float, g), self.settings, self.c,
+                                         self.dims, self.n_pixels, self.tex_per_face, self.grad_fv, self.grad_tex)  # fmt: skip
             dr.eval(*[x for x in (gfv, gtex) if x is not None])
         _sync_drjit(self.device)
         # (a second backward through the same state is fine: nothing here is consumed). The
@@ -226,7 +253,7 @@ class DrJitRenderer:
             v = K.gather_face(t, fv, pairs.bf)
             terms = K.pair_terms(t, v, pairs.px, pairs.py, c, settings)
             zmin, fmin, has = K.zbuffer(t, terms, pairs, b * h * w)
-            per_batch = dr.arange(t.UInt32, b * h * w) // dr.opaque(t.UInt32, h * w) * dr.opaque(t.UInt32, f)
+            per_batch = dr.arange(t.UInt32, b * h * w) // K.opaque(t.UInt32, h * w) * K.opaque(t.UInt32, f)
             depth = dr.select(has, zmin, -1.0)
             index = dr.select(has, t.Int32(fmin - per_batch), -1)
             dr.eval(depth, index)
