@@ -25,6 +25,12 @@ arguments too, so each scalar type compiles once per process (then cached on dis
 
 import warp as wp
 
+# No FMA contraction: with it, CUDA computed a*b - a*b as the rounding error of a*b, not 0, so
+# the barycentrics of a face shrunk to a point (area clamped to 1e-10) came out as noise and its
+# pixels differed from the CPU's (seen on an H100: 0.72 in RGB). Every product is rounded as on
+# the CPU (and in torch), at a negligible cost for these kernels.
+wp.set_module_options({"fuse_fp": False})
+
 # Mode codes (kernel int arguments), in the order of settings.DIST_MODES etc.
 DIST_CODES = {"euclidean": 0, "barycentric": 1, "hard": 2}
 ALPHA_CODES = {"prod": 0, "sum": 1, "hard": 2}
