@@ -263,3 +263,45 @@ def test_float64_is_computed_in_float64():
     out = renderers.rasterize(fv, textures_for(fv, "vertex"), s, renderer="drjit")
     assert out.dtype == torch.float64 and out.shape == (1, 4, 8, 8)
     assert math.isfinite(float(out.sum()))
+
+
+@pytest.mark.skipif(_STATUS != "available" or "cpu" not in renderers.get("drjit").devices,
+                    reason="needs drjit's CPU (LLVM) backend")
+def test_backward_on_another_thread():
+    """torch runs CUDA backward passes on a worker thread of its own: forwards on this thread and
+    backwards on one persistent other thread must work (Dr.Jit scopes per hand-over) and give the
+    gradients of a same-thread backward."""
+    import queue
+    import threading
+
+    jobs, results = queue.Queue(), queue.Queue()
+
+    def worker():
+        while (job := jobs.get()) is not None:
+            try:
+                results.put(job())
+            except Exception as e:  # reported to the test thread
+                results.put(e)
+
+    threading.Thread(target=worker, daemon=True).start()
+    try:
+        modes = (dict(rgb_mode="hard"), dict(dist_mode="barycentric", alpha_mode="sum", double_sided=True), dict(),
+                 dict(texture_type="vertex"), dict(rgb_mode="hard", texture_type="vertex"))  # fmt: skip
+        for rep, mode, dtype in itertools.product(range(3), modes, (torch.float64, torch.float32)):
+            # (later rounds reuse cached scalars and recorded phases)
+            s = renderers.RasterSettings(image_size=(13, 17), sigma=2e-3, gamma=2e-2, **mode)
+            fv = scene(1, dtype, seed=rep)
+            tex = textures_for(fv, s.texture_type)
+            up = torch.randn(1, 4, 13, 17, dtype=torch.float64, generator=torch.Generator().manual_seed(rep)).to(dtype)
+            here = _run("drjit", fv, tex, s, up)
+            a, t = fv.clone().requires_grad_(True), tex.clone().requires_grad_(True)
+            out = renderers.rasterize(a, t, s, renderer="drjit")
+            jobs.put(lambda out=out, a=a, t=t, up=up: torch.autograd.grad((out * up).sum(), (a, t), allow_unused=True))
+            got = results.get(timeout=120)
+            if isinstance(got, Exception):
+                raise got
+            for g, h, what in zip(got, here[1:], ("d/d face_vertices", "d/d textures")):
+                g = torch.zeros_like(h) if g is None else g
+                assert _rel(g, h) < (1e-12 if dtype == torch.float64 else 1e-5), (mode, dtype, what)
+    finally:
+        jobs.put(None)

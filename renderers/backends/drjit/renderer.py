@@ -72,6 +72,14 @@ def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c:
     return pairs
 
 
+def _new_scope(device: torch.device) -> None:
+    """Start a new Dr.Jit scope: called on entry from torch (forward, backward, zbuffer). On CUDA,
+    torch runs backward passes on its own worker thread, so arrays made by one thread (the
+    forward's state; the cached scalars) are used by another; Dr.Jit requires a new scope at each
+    such hand-over (without it: "jitc_assemble(): variable ... depends on ... scope")."""
+    dr.detail.new_scope(dr.JitBackend.CUDA if device.type == "cuda" else dr.JitBackend.LLVM)
+
+
 def _ieee(device: torch.device, dtype: torch.dtype):
     """CUDA computes with IEEE division, reciprocal and square root: Dr.Jit's default fast-math
     mode uses approximate ones there, which cost float64 gradients ~1e-5 relative accuracy (seen
@@ -94,6 +102,7 @@ class _Forward:
         self.shape = face_vertices.shape
         self.tex_shape = textures.shape
         self.device = face_vertices.device
+        _new_scope(self.device)
         self.dtype = face_vertices.dtype
         self.settings = settings
         t = K.types_for(self.device.type, self.dtype == torch.float64)
@@ -150,6 +159,7 @@ class _Forward:
 
     def backward(self, grad_rgba: torch.Tensor):
         t = self.t
+        _new_scope(self.device)
         if self.hand:
             return self._hand_backward(grad_rgba.detach().to(self.dtype).contiguous())  # (B, 4, H, W)
         g = grad_rgba.detach().to(self.dtype).transpose(0, 1).contiguous()  # (4, B, H, W)
@@ -242,6 +252,7 @@ class DrJitRenderer:
     def zbuffer(self, face_vertices: torch.Tensor, settings: RasterSettings) -> tuple[torch.Tensor, torch.Tensor]:
         b, f = face_vertices.shape[:2]
         h, w = settings.height, settings.width
+        _new_scope(face_vertices.device)
         t = K.types_for(face_vertices.device.type, face_vertices.dtype == torch.float64)
         c = K.make_consts(t, settings, 1)
         with _ieee(face_vertices.device, face_vertices.dtype):
