@@ -9,6 +9,11 @@ records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``;
 pass sets the output gradients on it and traverses it once (a second backward through the same
 graph re-runs the forward first). Without an AD graph the output crosses as one (B, 4, H, W)
 Dr.Jit array.
+
+Host time: the work between two host round trips is recorded once per configuration with
+``dr.freeze`` and replayed (``kernels.run``; ``VMR_DRJIT_FREEZE=0`` traces every call), the
+per-call scalars are cached opaque arrays, and every entry from torch opens a new Dr.Jit scope
+(torch runs CUDA backward passes on a thread of its own).
 """
 
 from __future__ import annotations
