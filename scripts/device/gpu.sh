@@ -12,7 +12,7 @@
 #        TEST_K=warp BACKENDS=torch,warp bash scripts/device/gpu.sh stage install conformance bench fit
 #
 # Other steps: profile (scripts/device/profile_call.py: wall vs GPU time per call, host cProfile);
-# pack (everything under $OUT into $OUT/results.tgz, last: the device tool returns few files).
+# pack (everything new under $OUT into $OUT/results_N.tgz: the device tool returns few files).
 #
 # Consecutive calls must come while the machine is still warm (it keeps /tmp about 30 s after a call).
 # Results go to $OUT (fetched back by the device tool) and are then committed under benchmarks/results/cuda/.

@@ -124,9 +124,9 @@ class _Forward:
         fast = HB.supported(settings)
         self.hand = (grad_fv or grad_tex) and fast
         self.state = self.outs = None
+        self.dims = K.dims_for(t, b * f, f, settings.height, settings.width)
         if fast:
             _check_sizes(face_vertices, settings)
-            self.dims = K.dims_for(t, b * f, f, settings.height, settings.width)
             _sync_torch(self.device)  # Dr.Jit reads fv and tex on its own stream
             with _ieee(self.device, self.dtype):
                 self.packed, self.state = K.forward(t, self.fv, self.tex, settings, c, self.dims, b * f, n_pixels,
@@ -145,7 +145,7 @@ class _Forward:
                     dr.eval(*outs)
                 else:  # no AD graph: one (B, 4, H, W) array for torch (no per-plane conversion, no stack)
                     hw = settings.height * settings.width
-                    self.packed = K.pack(t, outs, K.dims_for(t, b * f, f, settings.height, settings.width), n_pixels, hw)
+                    self.packed = K.pack(t, outs, self.dims, n_pixels, hw)
                     dr.eval(self.packed)
         _sync_drjit(self.device)
         self.consumed = False
