@@ -1,7 +1,8 @@
 """Mesh helpers shared by every asset loader: winding, orientation, normalisation, frame tracks.
 
-The loaders (``threejs``, ``gltf``, ``static``, ``procedural``) build an
-:class:`~vmr.data.types.AnimatedMesh` in the asset's own units; the registry then calls
+The loaders (``threejs``, ``gltf``, ``static``, ``procedural``) decode their files and end with
+:func:`finish_mesh`, which builds the :class:`~vmr.data.types.AnimatedMesh` in the asset's own
+units the same way for all (winding, names, provenance, checks); the registry then calls
 :func:`reorient` with the per-family rotation so that every asset is +y up, head toward +z.
 :func:`normalize` (centre + unit radius) is a separate, explicit step so raw units stay
 available (``mesh.meta["units_scale"]`` records what a normalisation did).
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -135,12 +137,6 @@ def looping_track(frames: np.ndarray) -> Callable[[float], np.ndarray]:
     return frame_fn
 
 
-def srgb_from_linear(c: np.ndarray) -> np.ndarray:
-    """Linear RGB in [0, 1] -> sRGB-encoded display RGB in [0, 1] (IEC 61966-2-1)."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055).astype(np.float32)
-
-
 def check_mesh(mesh: AnimatedMesh) -> None:
     """Raise ValueError naming the field when a loader produced an inconsistent mesh."""
     v, f = mesh.vertices, mesh.faces
@@ -156,3 +152,39 @@ def check_mesh(mesh: AnimatedMesh) -> None:
             raise ValueError(f"{mesh.name}: {key} must have {n} rows; got {a.shape}")
     if mesh.num_frames < 1:
         raise ValueError(f"{mesh.name}: num_frames must be >= 1; got {mesh.num_frames}")
+
+
+def finish_mesh(source: str | Path, fmt: str, vertices: np.ndarray, faces: np.ndarray, *, name: str | None = None,
+                category: str = "", topology: str = "", num_frames: int = 1,
+                frame_fn: Callable[[float], np.ndarray] | None = None, meta: dict | None = None,
+                **attributes) -> AnimatedMesh:  # fmt: skip
+    """The last step of every loader: one way to turn decoded arrays into a checked AnimatedMesh.
+
+    Args:
+        source: the file read (or a word such as "procedural"); recorded as ``meta["source"]``.
+        fmt: the format name, recorded as ``meta["format"]`` (e.g. "threejs-json-v2").
+        vertices: (V, 3) rest shape; faces: (F, 3) int triangles in any winding.
+        name: asset name (default: the stem of ``source``); topology: default ``name``.
+        num_frames, frame_fn: the animation (default: one frame, the rest shape).
+        meta: loader-specific extras, kept.
+        **attributes: other :class:`AnimatedMesh` fields (vertex_colors, face_colors, uvs, texture, fps).
+
+    Returns:
+        The mesh with faces reversed when the rest shape's signed volume is negative (so faces are
+        counter-clockwise seen from outside; ``meta["winding_flipped"]`` says whether they were),
+        validated by :func:`check_mesh` (ValueError naming the field otherwise).
+    """
+    verts = np.asarray(vertices, dtype=np.float32)
+    faces, flipped = orient_outward(verts, faces)
+    name = name or Path(str(source)).stem
+    if frame_fn is None:
+        rest = verts.copy()
+
+        def frame_fn(t: float) -> np.ndarray:
+            return rest
+
+    info = {"source": str(source), "format": fmt, "winding_flipped": flipped, **(meta or {})}
+    mesh = AnimatedMesh(name=name, category=category, vertices=verts, faces=faces, num_frames=int(num_frames),
+                        frame_fn=frame_fn, topology=topology or name, meta=info, **attributes)  # fmt: skip
+    check_mesh(mesh)
+    return mesh

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vmr.data.assets import check_mesh, orient_outward, srgb_from_linear
+from vmr.data.assets import finish_mesh
+from vmr.data.srgb import linear_from_srgb, srgb_from_linear
 from vmr.data.types import AnimatedMesh
 
 _COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
@@ -273,7 +274,7 @@ class _Geometry:
                     # THREE.GLTFExporter wrote a black baseColorFactor next to COLOR_0 for the
                     # horse (three.js multiplied nothing there); an all-zero factor is ignored.
                     if color0_space == "srgb":  # file stores display values (off-spec exporter)
-                        vc = np.where(vc <= 0.04045, vc / 12.92, ((vc + 0.055) / 1.055) ** 2.4).astype(np.float32)
+                        vc = linear_from_srgb(vc)
                     c = vc if not factor.any() else c * vc
                 c = srgb_from_linear(c)  # linear in glTF; AnimatedMesh colours are display sRGB
                 pos.append(p)
@@ -369,31 +370,11 @@ def load_gltf_morph(
 
     # Rest shape = POSITION (zero weights), not mesh.weights: in the shipped files target 0 is
     # all-zero, so POSITION equals frame 0, like the ro.me JSON base shape.
-    rest = base.copy()
-    faces, flipped = orient_outward(rest, geo.faces)
-    mesh = AnimatedMesh(
-        name=name or path.stem,
-        category=category,
-        vertices=rest.astype(np.float32),
-        faces=faces,
-        num_frames=num_frames,
-        frame_fn=frame_fn,
-        vertex_colors=geo.colors,
-        uvs=geo.uvs,
-        fps=1.0 / dt,
-        topology=topology or (name or path.stem),
-        meta={
-            "source": str(path),
-            "format": "gltf-morph",
-            "animation": anim.name,
-            "winding_flipped": flipped,
-            "num_targets": nt,
-            "primitive": geo.primitive,
-            "primitive_materials": geo.materials,
-        },
-    )
-    check_mesh(mesh)
-    return mesh
+    meta = {"animation": anim.name, "num_targets": nt, "primitive": geo.primitive,
+            "primitive_materials": geo.materials}  # fmt: skip
+    return finish_mesh(path, "gltf-morph", base.copy(), geo.faces, name=name, category=category, topology=topology,
+                       num_frames=num_frames, frame_fn=frame_fn, vertex_colors=geo.colors, uvs=geo.uvs, fps=1.0 / dt,
+                       meta=meta)  # fmt: skip
 
 
 def _pick_animation(g, animation: int | str, path):
@@ -410,12 +391,6 @@ def _pick_animation(g, animation: int | str, path):
 
 # --------------------------------------------------------------------------------------------
 # skinned animation
-
-
-def list_clips(path: str | Path) -> list[str]:
-    """Names of the animations in a glTF file."""
-    g, _ = _load(path)
-    return [a.name for a in g.animations]
 
 
 class SkinnedAnimator:
@@ -529,31 +504,9 @@ def load_gltf_skinned(
             cache[key] = sk.skin_at(key / fps)
         return cache[key].copy()
 
-    rest = frame_fn(0.0)
-    faces, flipped = orient_outward(rest, geo.faces)
-    mesh = AnimatedMesh(
-        name=name or path.stem,
-        category=category,
-        vertices=rest,
-        faces=faces,
-        num_frames=num_frames,
-        frame_fn=frame_fn,
-        vertex_colors=geo.colors,
-        fps=fps,
-        topology=topology or (name or path.stem),
-        meta={
-            "source": str(path),
-            "format": "gltf-skin",
-            "clip": None if anim is None else anim.name,
-            "clips": [a.name for a in g.animations],
-            "duration_s": sk.duration,
-            "period_s": sk.period,
-            "winding_flipped": flipped,
-            "primitive": geo.primitive,
-            "primitive_materials": geo.materials,
-            "bind_vertices": geo.positions.copy(),
-            "num_joints": len(sk.joint_nodes),
-        },
-    )
-    check_mesh(mesh)
-    return mesh
+    meta = {"clip": None if anim is None else anim.name, "clips": [a.name for a in g.animations],
+            "duration_s": sk.duration, "period_s": sk.period, "primitive": geo.primitive,
+            "primitive_materials": geo.materials, "bind_vertices": geo.positions.copy(),
+            "num_joints": len(sk.joint_nodes)}  # fmt: skip
+    return finish_mesh(path, "gltf-skin", frame_fn(0.0), geo.faces, name=name, category=category, topology=topology,
+                       num_frames=num_frames, frame_fn=frame_fn, vertex_colors=geo.colors, fps=fps, meta=meta)

@@ -18,7 +18,7 @@ import colorsys
 
 import numpy as np
 
-from vmr.data.assets import check_mesh
+from vmr.data.assets import finish_mesh
 from vmr.data.types import AnimatedMesh
 
 #: Vertices per loft ring. 16 keeps a bird at ~1.3k vertices (a cheap rasteriser test case)
@@ -332,24 +332,8 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
         v[:, 1] -= 0.04 * np.sin(ph)  # body bobs opposite to the wings
         return v.astype(np.float32)
 
-    mesh = AnimatedMesh(
-        name=f"procedural_bird_{seed}",
-        category="bird",
-        vertices=rest.astype(np.float32),
-        faces=faces,
-        num_frames=nf,
-        frame_fn=pose,
-        vertex_colors=colors.astype(np.float32),
-        fps=24.0,
-        topology="procedural_bird",
-        meta={
-            "source": "procedural",
-            "seed": seed,
-            "keypoints": {k: int(i) for k, i in kp.items()},
-            "part": part,
-            "part_names": names,
-            "params": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in P.items()},
-        },
-    )
-    check_mesh(mesh)
-    return mesh
+    meta = {"seed": seed, "keypoints": {k: int(i) for k, i in kp.items()}, "part": part, "part_names": names,
+            "params": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in P.items()}}  # fmt: skip
+    return finish_mesh("procedural", "procedural", rest, faces, name=f"procedural_bird_{seed}", category="bird",
+                       topology="procedural_bird", num_frames=nf, frame_fn=pose,
+                       vertex_colors=colors.astype(np.float32), fps=24.0, meta=meta)  # fmt: skip

@@ -14,18 +14,16 @@ folders under the data root, and the rotation into the project frame (+y up, hea
 Raw units are kept (ro_me: ~10-300 units, Quaternius: ~5 units, cow: ~2, bunny: ~0.15);
 call :func:`vmr.data.assets.normalize` for a unit-radius, centred copy.
 
-Data root: the ``data_root`` argument, else the ``VMR_DATA`` environment variable, else
-``../shared/data`` next to the repository.
+Data root: :func:`vmr.data.data_root.resolve_data_root` (the ``data_root`` argument, else the
+``VMR_DATA`` environment variable, else ``../shared/data`` next to the project).
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-import numpy as np
-
 from vmr.data.assets import reorient, rotation_matrix
+from vmr.data.data_root import resolve_data_root  # also importable from here, as before
 from vmr.data.types import AnimatedMesh
 
 RO_ME_BIRDS = ("eagle", "hummingbird", "owl", "raven", "vulture")
@@ -61,32 +59,9 @@ FAMILY_ROTATION = {
     "bunny": rotation_matrix("y", 90.0),
 }
 
-_REPO = Path(__file__).resolve().parents[2]
 
-
-def resolve_data_root(data_root: str | Path | None = None, must_exist: bool = True) -> Path:
-    """Resolve the data root: argument, else $VMR_DATA, else <repo>/../shared/data.
-
-    Raises FileNotFoundError (naming every place tried) when ``must_exist`` and it is absent.
-    """
-    tried = []
-    if data_root is not None:
-        cands = [Path(data_root)]
-    elif os.environ.get("VMR_DATA"):
-        cands = [Path(os.environ["VMR_DATA"])]
-    else:
-        cands = [_REPO.parent / "shared" / "data"]
-    for c in cands:
-        tried.append(str(c))
-        if c.is_dir():
-            return c
-    if must_exist:
-        raise FileNotFoundError(
-            f"asset data root not found (tried {tried}); pass data_root=..., set VMR_DATA, or put the "
-            f"data at {_REPO.parent / 'shared' / 'data'}. Built-in assets that need no files: "
-            f"{['procedural/' + p for p in PROCEDURAL]}"
-        )
-    return cands[0]
+def _builtin() -> list[str]:
+    return [f"procedural/{p}" for p in PROCEDURAL]
 
 
 def _catalogue() -> dict[str, dict]:
@@ -194,10 +169,11 @@ def load_asset(name_or_path: str | Path, data_root: str | Path | None = None, **
         mesh = procedural.procedural_bird(**kwargs)
         mesh.meta["asset"] = canon
         return mesh
-    root = resolve_data_root(data_root)
+    root = resolve_data_root(data_root, hint=f"Built-in assets that need no files: {_builtin()}")
     path = root / e["path"]
     if not path.is_file():
-        raise FileNotFoundError(f"asset {canon!r} expects {path}, which does not exist (data root {root})")
+        raise FileNotFoundError(f"asset {canon!r} expects {path}, which does not exist (data root {root}; "
+                                f"pass --data-root or set VMR_DATA to another folder)")
     common = dict(name=e["stem"], category=e["category"], topology=e["topology"])
     if e["loader"] == "threejs":
         from vmr.data.threejs import load_threejs_json
@@ -244,8 +220,3 @@ def _load_path(p: Path, **kwargs) -> AnimatedMesh:
     from vmr.data.static import load_static
 
     return load_static(p)
-
-
-def rest_bounds(mesh: AnimatedMesh) -> np.ndarray:
-    """(2, 3) min / max of the rest shape (a convenience for framing cameras)."""
-    return np.stack([mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)])

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vmr.data.assets import check_mesh, orient_outward
+from vmr.data.assets import finish_mesh
 from vmr.data.types import AnimatedMesh
 
 
@@ -55,20 +55,5 @@ def load_static(path: str | Path, name: str | None = None, category: str = "", t
     elif getattr(vis, "kind", None) == "vertex":
         vcol = np.asarray(vis.vertex_colors, dtype=np.float32)[:, :3] / 255.0
 
-    faces, flipped = orient_outward(verts, faces)
-    rest = verts.copy()
-    mesh = AnimatedMesh(
-        name=name or path.stem,
-        category=category,
-        vertices=verts,
-        faces=faces,
-        num_frames=1,
-        frame_fn=lambda t: rest,
-        vertex_colors=vcol,
-        uvs=uvs,
-        texture=texture,
-        topology=topology or (name or path.stem),
-        meta={"source": str(path), "format": f"static-{path.suffix.lstrip('.').lower()}", "winding_flipped": flipped},
-    )
-    check_mesh(mesh)
-    return mesh
+    return finish_mesh(path, f"static-{path.suffix.lstrip('.').lower()}", verts, faces, name=name, category=category,
+                       topology=topology, vertex_colors=vcol, uvs=uvs, texture=texture)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vmr.data.assets import check_mesh, looping_track, orient_outward
+from vmr.data.assets import finish_mesh, looping_track
 from vmr.data.types import AnimatedMesh
 
 #: Frame rate of the ro.me morph animations. The files carry none; the glTF export of the same
@@ -140,24 +140,6 @@ def load_threejs_json(
     else:
         frames = verts[None]
 
-    faces, flipped = orient_outward(verts, tris)
-    mesh = AnimatedMesh(
-        name=name or path.stem,
-        category=category,
-        vertices=verts,
-        faces=faces,
-        num_frames=int(frames.shape[0]),
-        frame_fn=looping_track(frames),
-        face_colors=face_colors,
-        fps=RO_ME_FPS,
-        topology=topology or (name or path.stem),
-        meta={
-            "source": str(path),
-            "format": "threejs-json-v2",
-            "scale": scale,
-            "winding_flipped": flipped,
-            "morph_names": [t.get("name", "") for t in targets],
-        },
-    )
-    check_mesh(mesh)
-    return mesh
+    return finish_mesh(path, "threejs-json-v2", verts, tris, name=name, category=category, topology=topology,
+                       num_frames=int(frames.shape[0]), frame_fn=looping_track(frames), face_colors=face_colors,
+                       fps=RO_ME_FPS, meta={"scale": scale, "morph_names": [t.get("name", "") for t in targets]})
