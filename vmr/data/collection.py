@@ -68,8 +68,8 @@ from PIL import Image
 from renderers.cameras import matrix_to_quaternion
 from vmr.data.crop import CropRecord, record_for_bbox
 from vmr.data.render_fast import Light, render_fast, surface_colors
+from vmr.data.types import SPLITS
 
-SPLITS = ("train", "val", "test")
 #: Fractions of a clip's timeline reserved for each split (in this order along the clip).
 SPLIT_TIMELINE = {"train": (0.0, 0.8), "val": (0.8, 0.9), "test": (0.9, 1.0)}
 
