@@ -26,37 +26,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp")
+from vmr.data.data_root import resolve_data_root
+from vmr.data.imageio import IMAGE_EXTS, list_images, read_mask, read_rgb
+
 #: DAVIS sequences whose later frames show a second, unannotated animal (a white camel walks in
 #: behind the masked one from about frame 15): frames from this index on are not used as backgrounds.
 UNANNOTATED_FROM = {"camel": 15}
-
-
-def default_data_root() -> Path:
-    """``../shared/data`` next to the repository (the project's convention), else /work/shared/data."""
-    here = Path(__file__).resolve().parents[3] / "shared" / "data"
-    return here if here.exists() else Path("/work/shared/data")
-
-
-def read_rgb(path) -> np.ndarray:
-    """An image file -> (H, W, 3) uint8 RGB; ValueError when unreadable."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_mask(path) -> np.ndarray:
-    """A mask PNG -> (H, W) bool (any channel > 127)."""
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise ValueError(f"cannot read mask {path}")
-    if m.ndim == 3:
-        m = m.max(axis=2)
-    if m.dtype == np.uint8:
-        return m > 127
-    top = float(m.max())
-    return m > (0.5 * top if top > 1 else 0.5)
 
 
 def _resize_square(region: np.ndarray, size: int) -> np.ndarray:
@@ -77,9 +52,12 @@ def _random_square(img: np.ndarray, rng: np.random.Generator, size: int, min_fra
 
 
 def davis_sequences(data_root=None) -> list[tuple[Path, Path]]:
-    """[(frames dir, masks dir)] of every DAVIS 480p sequence under ``data_root/davis2016``."""
-    root = Path(data_root) if data_root is not None else default_data_root()
-    base = root / "davis2016"
+    """[(frames dir, masks dir)] of every DAVIS 480p sequence under ``<data root>/davis2016``.
+
+    The data root is resolved by :func:`vmr.data.data_root.resolve_data_root` (FileNotFoundError
+    naming ``--data-root`` and ``VMR_DATA`` when it is missing); an empty list when it has no DAVIS.
+    """
+    base = resolve_data_root(data_root) / "davis2016"
     seqs = []
     for d in sorted((base / "JPEGImages" / "480p").glob("*")):
         m = base / "Annotations" / "480p" / d.name
@@ -132,16 +110,17 @@ class _DavisBase(BackgroundSource):
         self.frames = []
         for fdir, mdir in seqs:
             stop = UNANNOTATED_FROM.get(fdir.name)
-            for k, f in enumerate(sorted(fdir.glob("*.jpg"))):
+            for k, f in enumerate(list_images(fdir)):
                 m = mdir / (f.stem + ".png")
                 if stop is not None and k >= stop:
                     break
                 if m.exists():
                     self.frames.append((str(f), str(m)))
         if not self.frames:
-            root = data_root if data_root is not None else default_data_root()
+            root = resolve_data_root(data_root)
             raise FileNotFoundError(f"no DAVIS frames with masks under {root}/davis2016 (JPEGImages/480p/SEQ, "
-                                    "Annotations/480p/SEQ)")  # fmt: skip
+                                    "Annotations/480p/SEQ); pass --data-root or set VMR_DATA to a folder with "
+                                    "them, or use --background solid")  # fmt: skip
 
     def _frame(self, rng):
         f, m = self.frames[int(rng.integers(len(self.frames)))]
