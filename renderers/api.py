@@ -1,11 +1,15 @@
-"""The public entry points: validate once, then dispatch to a backend by name."""
+"""The public entry points: validate once, then dispatch to a backend by name.
+
+:func:`rasterize` and :func:`zbuffer` are the only way to a backend's computation: the handle
+that ``renderers.get(name)`` returns calls them too (``renderers.registry.Backend``).
+"""
 
 from __future__ import annotations
 
 import torch
 
 from . import checks
-from .registry import Renderer, get
+from .registry import Backend, Renderer, _lookup
 from .settings import RasterSettings
 
 # Per-pixel values a call may hold at once: RGBA out, ~12 accumulators, and their gradients.
@@ -53,8 +57,8 @@ def validate_textures(textures, face_vertices: torch.Tensor, settings: RasterSet
     checks.check_finite(textures, "textures")
 
 
-def _backend(renderer: str | Renderer, tensor: torch.Tensor) -> Renderer:
-    backend = get(renderer, device=tensor.device)
+def _backend(renderer: str | Backend | Renderer, tensor: torch.Tensor) -> Renderer:
+    backend = _lookup(renderer, device=tensor.device)
     if tensor.dtype == torch.float64 and not backend.supports_float64:
         raise TypeError(f"renderer {backend.name!r} does not support float64 inputs; pass float32")
     return backend
@@ -64,7 +68,7 @@ def rasterize(
     face_vertices: torch.Tensor,
     textures: torch.Tensor,
     settings: RasterSettings | None = None,
-    renderer: str | Renderer = "torch",
+    renderer: str | Backend | Renderer = "torch",
     **overrides,
 ) -> torch.Tensor:
     """Soft-rasterize a batch of meshes into RGBA images, as ``../shared/spec/soft-rasterizer.md`` defines.
@@ -75,7 +79,8 @@ def rasterize(
         textures: (B, F, R*R, 3) for ``texture_type="surface"`` or (B, F, 3, 3) for "vertex"; same
             dtype and device.
         settings: a :class:`RasterSettings`; keyword ``overrides`` replace its fields.
-        renderer: backend name ("torch", "warp", "drjit") or a Renderer instance.
+        renderer: backend name ("torch", "warp", "drjit"), a handle from ``renderers.get`` or a
+            Renderer instance.
 
     Returns:
         rgba (B, 4, H, W), same dtype and device, differentiable w.r.t. both inputs. Concretely,
@@ -92,7 +97,7 @@ def rasterize(
 def zbuffer(
     face_vertices: torch.Tensor,
     settings: RasterSettings | None = None,
-    renderer: str | Renderer = "torch",
+    renderer: str | Backend | Renderer = "torch",
     **overrides,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Hard z-buffer: the nearest face whose triangle contains each pixel centre.

@@ -23,7 +23,9 @@ class BackendUnavailableError(RuntimeError):
 
 @runtime_checkable
 class Renderer(Protocol):
-    """What every backend implements. Inputs reach it already validated (see ``renderers.api``).
+    """What every backend implements. Inputs reach it already validated (see ``renderers.api``):
+    users reach a backend only through :func:`get`'s :class:`Backend` handle or the public
+    ``renderers.rasterize`` / ``renderers.zbuffer``, never through these methods directly.
 
     Attributes:
         name: the registry name ("torch", "warp", "drjit").
@@ -95,14 +97,18 @@ def available() -> dict[str, str]:
     return out
 
 
-def get(name: str, device: str | torch.device | None = None) -> Renderer:
-    """The backend registered as ``name``; with ``device``, check that it runs there.
+def _lookup(name, device: str | torch.device | None = None) -> Renderer:
+    """The raw backend object registered as ``name`` (or ``name`` itself, a Renderer or a
+    :class:`Backend` handle); with ``device``, check that it runs there. Internal: its
+    ``rasterize`` / ``zbuffer`` skip validation, so only ``renderers.api`` calls it.
 
     Raises:
         BackendUnavailableError: unknown name, missing dependency or unsupported device;
             the message lists the available backends and what to install.
     """
-    if not isinstance(name, str) and isinstance(name, Renderer):  # (a Protocol check is slow: names first)
+    if isinstance(name, Backend):
+        renderer = name._impl
+    elif not isinstance(name, str) and isinstance(name, Renderer):  # (a Protocol check is slow: names first)
         renderer = name
     else:
         entry = _REGISTRY.get(name)
@@ -123,6 +129,87 @@ def get(name: str, device: str | torch.device | None = None) -> Renderer:
                 f"renderer {renderer.name!r} does not run on device {str(device)!r}; it supports {renderer.devices}"
             )
     return renderer
+
+
+class Backend:
+    """The public handle of one backend (what :func:`get` returns).
+
+    It carries the backend's description (``name``, ``devices``, ``supports_float64``,
+    ``deterministic``, and any other plain attribute the backend declares, e.g. drjit's
+    ``llvm_version``) and the two entry points, which validate their inputs through
+    ``renderers.api`` before the backend runs:
+
+    - ``rasterize(face_vertices (B, F, 3, 3), textures, settings=None, **overrides) -> rgba (B, 4, H, W)``
+    - ``zbuffer(face_vertices (B, F, 3, 3), settings=None, **overrides) -> (depth (B, H, W), index (B, H, W))``
+
+    (see :func:`renderers.api.rasterize` / :func:`renderers.api.zbuffer`). The backend's own
+    methods, which expect validated inputs, are not reachable through the handle.
+    """
+
+    __slots__ = ("_impl",)
+
+    def __init__(self, impl: Renderer):
+        object.__setattr__(self, "_impl", impl)
+
+    name = property(lambda self: self._impl.name)
+    devices = property(lambda self: tuple(self._impl.devices))
+    supports_float64 = property(lambda self: bool(self._impl.supports_float64))
+    deterministic = property(lambda self: tuple(self._impl.deterministic))
+
+    def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings | None = None,
+                  **overrides) -> torch.Tensor:  # fmt: skip
+        """Validated soft rasterization on this backend: :func:`renderers.api.rasterize`."""
+        from .api import rasterize
+
+        return rasterize(face_vertices, textures, settings, renderer=self, **overrides)
+
+    def zbuffer(self, face_vertices: torch.Tensor, settings: RasterSettings | None = None,
+                **overrides) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+        """Validated hard z-buffer on this backend: :func:`renderers.api.zbuffer`."""
+        from .api import zbuffer
+
+        return zbuffer(face_vertices, settings, renderer=self, **overrides)
+
+    def __getattr__(self, attr: str):
+        # only reached for names not defined above: the backend's plain (non-callable) attributes
+        if attr.startswith("_"):
+            raise AttributeError(attr)
+        value = getattr(self._impl, attr)
+        if callable(value):
+            raise AttributeError(
+                f"{attr!r} of backend {self._impl.name!r} is not part of the public API; "
+                "use renderers.rasterize / renderers.zbuffer (or this handle's rasterize / zbuffer)"
+            )
+        return value
+
+    def __setattr__(self, attr, value):
+        raise AttributeError("a backend handle is read-only")
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Backend) and other._impl is self._impl
+
+    def __hash__(self) -> int:
+        return hash(id(self._impl))
+
+    def __repr__(self) -> str:
+        return f"Backend({self._impl.name!r})"
+
+
+def get(name, device: str | torch.device | None = None) -> Backend:
+    """The public handle of the backend registered as ``name``; with ``device``, check that it runs there.
+
+    ``name`` may also be a :class:`Backend` (returned as is) or an object implementing
+    :class:`Renderer` (wrapped). The handle's ``rasterize`` and ``zbuffer`` validate their
+    inputs exactly as :func:`renderers.rasterize` and :func:`renderers.zbuffer` do.
+
+    Raises:
+        BackendUnavailableError: unknown name, missing dependency or unsupported device;
+            the message lists the available backends and what to install.
+    """
+    if isinstance(name, Backend):
+        _lookup(name, device)
+        return name
+    return Backend(_lookup(name, device))
 
 
 def _available_names() -> list[str]:

@@ -65,7 +65,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from renderers.cameras import matrix_to_quaternion
+from renderers import cameras as C
 from vmr.data.crop import CropRecord, record_for_bbox
 from vmr.data.render_fast import Light, render_fast, surface_colors
 from vmr.data.types import SPLITS
@@ -191,18 +191,18 @@ def rot_z(deg: float) -> np.ndarray:
     return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
 
 
+def _f64(x, *shape) -> torch.Tensor:
+    """numpy / list -> float64 tensor of ``shape`` (the batch of 1 of renderers.cameras)."""
+    return torch.as_tensor(np.asarray(x, np.float64)).reshape(*shape)
+
+
 def look_at_cv(eye, target, up=(0.0, 1.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV world -> camera (R (3, 3), t (3,)) of a camera at ``eye`` looking at ``target``."""
-    eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
-    fwd = target - eye
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, up)
-    if np.linalg.norm(right) < 1e-8:
-        right = np.cross(fwd, np.array([0.0, 0.0, 1.0]))
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    R = np.stack((right, down, fwd))
-    return R, -R @ eye
+    """OpenCV world -> camera (R (3, 3), t (3,)) of a camera at ``eye`` looking at ``target``.
+
+    ``renderers.cameras.look_at`` in float64; where ``up`` is parallel to the view, +z is used instead.
+    """
+    R, t = C.look_at(_f64(eye, 1, 3), _f64(target, 1, 3), _f64(up, 1, 3), fallback_up=_f64((0.0, 0.0, 1.0), 1, 3))
+    return R[0].numpy(), t[0].numpy()
 
 
 def orbit_camera(azimuth_deg, elevation_deg, distance, target=(0, 0, 0), roll_deg=0.0):
@@ -216,10 +216,8 @@ def orbit_camera(azimuth_deg, elevation_deg, distance, target=(0, 0, 0), roll_de
 
 
 def intrinsics(fov_degrees: float, frame_size: int) -> np.ndarray:
-    """Centred K of a square frame whose field of view is ``fov_degrees``."""
-    f = 0.5 * frame_size / math.tan(math.radians(fov_degrees) / 2)
-    c = (frame_size - 1) / 2
-    return np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
+    """Centred K (3, 3) of a square frame whose field of view is ``fov_degrees`` (``intrinsics_from_fov``)."""
+    return C.intrinsics_from_fov(fov_degrees, (frame_size, frame_size), dtype=torch.float64)[0].numpy()
 
 
 def fit_distance(fov_degrees: float, radius: float = 1.0) -> float:
@@ -228,28 +226,24 @@ def fit_distance(fov_degrees: float, radius: float = 1.0) -> float:
 
 
 def project(points, K, R, t) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) world points -> (N, 2) pixel (u, v) and (N,) camera depth."""
-    x = np.asarray(points, np.float64) @ np.asarray(R).T + np.asarray(t).reshape(3)
-    z = x[:, 2]
-    uv = (x[:, :2] / z[:, None]) @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
-    return uv, z
+    """(N, 3) world points -> (N, 2) pixel (u, v) and (N,) camera depth (``renderers.cameras.pinhole``, float64)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    uvz = C.pinhole(_f64(pts, 1, len(pts), 3), _f64(K, 1, 3, 3), _f64(R, 1, 3, 3), _f64(t, 1, 3))[0].numpy()
+    return uvz[:, :2], uvz[:, 2]
 
 
 def weak_perspective_params(K, R, t, size: int, centre) -> dict:
     """Weak-perspective (scale, translation, quaternion) matching an OpenCV camera near ``centre``.
 
-    For ``renderers.cameras.weak_perspective`` on an S x S image: scale = 2 f / (S z0),
-    t_x = (2 f t_x / z0 + 2 c_x + 1 - S) / S, t_y = (S - 1 - 2 c_y - 2 f t_y / z0) / S and the
-    quaternion of diag(1, -1, -1) R, with z0 the camera depth of ``centre``.
+    ``renderers.cameras.WeakPerspectiveCamera.from_opencv`` on an S x S image (float64): scale =
+    2 f / (S z0), t_x = (2 f t_x / z0 + 2 c_x + 1 - S) / S, t_y = (S - 1 - 2 c_y - 2 f t_y / z0) / S
+    and the quaternion of diag(1, -1, -1) R, with z0 the camera depth of ``centre`` (also returned).
     """
-    K, R, t = np.asarray(K, np.float64), np.asarray(R, np.float64), np.asarray(t, np.float64).reshape(3)
-    f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
-    z0 = float((R @ np.asarray(centre, np.float64) + t)[2])
-    s = 2 * f / (size * z0)
-    tx = (2 * f * t[0] / z0 + 2 * cx + 1 - size) / size
-    ty = (size - 1 - 2 * cy - 2 * f * t[1] / z0) / size
-    q = matrix_to_quaternion(torch.tensor(np.diag([1.0, -1.0, -1.0]) @ R)).tolist()
-    return {"scale": float(s), "translation": [float(tx), float(ty)], "quaternion": [float(v) for v in q], "z0": z0}
+    K, R, t, centre = _f64(K, 1, 3, 3), _f64(R, 1, 3, 3), _f64(t, 1, 3), _f64(centre, 1, 3)
+    cam = C.WeakPerspectiveCamera.from_opencv(K, R, t, (size, size), centre)
+    z0 = float(C.pinhole(centre[:, None], K, R, t)[0, 0, 2])
+    return {"scale": float(cam.scale[0]), "translation": [float(v) for v in cam.translation[0]],
+            "quaternion": [float(v) for v in cam.quaternion[0]], "z0": z0}  # fmt: skip
 
 
 def jitter_colors(colors: tuple[str, np.ndarray], rng, cfg: ViewConfig) -> tuple[str, np.ndarray]:
