@@ -13,11 +13,9 @@ for direction against it.
 Mitsuba (and drjit) are imported lazily, after pointing Dr.Jit at a working libLLVM (see
 ``renderers/backends/drjit/llvm.py``). Variant: ``llvm_ad_rgb`` (CPU).
 
-Camera mapping. OpenCV camera frame: x right, y down, z forward; Mitsuba's: x left, y up, z
-forward. So Mitsuba's ``to_world`` is ``[R^T D, -R^T t]`` with D = diag(-1, -1, 1), and the
-field of view spans the image width: fov_x = 2 atan(W / (2 fx)). The OpenCV pixel centre c at
-u = c is Mitsuba's film coordinate c + 1/2, so a centred principal point is cx = (W - 1) / 2.
-Only square pixels (fx = fy) and centred principal points are supported.
+Camera mapping: :func:`opencv_sensor` (OpenCV x right, y down, z forward -> Mitsuba x left, y
+up, z forward; the project's one such conversion). The reference supports only square pixels
+(fx = fy) and centred principal points.
 """
 
 from __future__ import annotations
@@ -89,26 +87,56 @@ class Coverage:
     grad_noise: float | None
 
 
-def _to_world(R: torch.Tensor, t: torch.Tensor):
-    D = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
-    Rt = R.double().T
-    m = torch.eye(4, dtype=torch.float64)
-    m[:3, :3] = Rt @ D
-    m[:3, 3] = -(Rt @ t.double())
-    return m
+def opencv_sensor(K, R, t, image_size: tuple[int, int]) -> dict:
+    """The fields of a Mitsuba ``perspective`` sensor that sees what an OpenCV pinhole sees.
 
+    The one OpenCV -> Mitsuba conversion of the project (also used by ``vmr.data.render_mitsuba``);
+    it imports no Mitsuba, so it is cheap and testable anywhere.
 
-def _fov_x(K: torch.Tensor, image_size: tuple[int, int]) -> float:
-    h, w = image_size
+    Args:
+        K: (3, 3) intrinsics in pixels, centre of pixel column c at u = c; square pixels, no skew.
+        R: (3, 3), t: (3,) world -> camera (x right, y down, z forward). Arrays or tensors.
+        image_size: (H, W) the intrinsics refer to.
+
+    Returns:
+        {"fov": degrees along x, "fov_axis": "x", "principal_point_offset_x": float,
+        "principal_point_offset_y": float, "to_world": (4, 4) nested list of floats}. Concretely
+        ``to_world = [[R^T D, -R^T t], [0, 0, 0, 1]]`` with D = diag(-1, -1, 1) (Mitsuba's camera
+        frame is x left, y up, z forward), fov = 2 atan(W / (2 fx)), and the offsets are minus the
+        principal point's shift from the image centre in units of W and H (Mitsuba's pixel centres
+        are at c + 1/2, so a centred cx = (W - 1) / 2 gives offset 0).
+
+    Raises:
+        ValueError: non-square pixels or skew (fx != fy or K[0, 1] != 0).
+    """
+    K = torch.as_tensor(K, dtype=torch.float64)
+    R = torch.as_tensor(R, dtype=torch.float64)
+    t = torch.as_tensor(t, dtype=torch.float64).reshape(3)
+    h, w = int(image_size[0]), int(image_size[1])
     fx, fy, cx, cy = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
-    if abs(fx - fy) > 1e-6 * abs(fx) or abs(float(K[0, 1])) > 1e-9:
-        raise ValueError(f"mitsuba reference: only square pixels without skew are supported (fx={fx}, fy={fy})")
+    if abs(fx - fy) > 1e-6 * max(abs(fx), 1.0) or abs(float(K[0, 1])) > 1e-9:
+        raise ValueError(f"K: Mitsuba's perspective sensor needs square pixels without skew (fx == fy, "
+                         f"K[0, 1] == 0); got fx={fx}, fy={fy}, K[0, 1]={float(K[0, 1])}")  # fmt: skip
+    m = torch.eye(4, dtype=torch.float64)
+    m[:3, :3] = R.T @ torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=torch.float64))
+    m[:3, 3] = -(R.T @ t)
+    return {
+        "fov": math.degrees(2 * math.atan(w / (2 * fx))),
+        "fov_axis": "x",
+        "principal_point_offset_x": (w / 2 - cx - 0.5) / w,
+        "principal_point_offset_y": (h / 2 - cy - 0.5) / h,
+        "to_world": m.tolist(),
+    }
+
+
+def _check_centred(K: torch.Tensor, image_size: tuple[int, int]) -> None:
+    h, w = image_size
+    cx, cy = float(K[0, 2]), float(K[1, 2])
     if abs(cx - (w - 1) / 2) > 1e-6 or abs(cy - (h - 1) / 2) > 1e-6:
         raise ValueError(
             f"mitsuba reference: only a centred principal point is supported; got (cx, cy) = ({cx}, {cy}), "
             f"expected ({(w - 1) / 2}, {(h - 1) / 2})"
         )
-    return math.degrees(2 * math.atan(w / (2 * fx)))
 
 
 def _write_ply(path: str, verts: torch.Tensor, faces: torch.Tensor) -> None:
@@ -141,6 +169,8 @@ def build_scene(verts: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, R: to
     mi = _mitsuba()
     h, w = image_size
     spp_grad = spp_grad or spp
+    _check_centred(K, image_size)
+    sensor = opencv_sensor(K, R, t, image_size)
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "mesh.ply")
         _write_ply(path, verts, faces)
@@ -150,11 +180,10 @@ def build_scene(verts: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, R: to
                            "guiding": "none"},
             "sensor": {
                 "type": "perspective",
-                "fov": _fov_x(K, image_size),
-                "fov_axis": "x",
+                **sensor,
                 "near_clip": 1e-3,
                 "far_clip": 1e4,
-                "to_world": mi.ScalarTransform4f(_to_world(R, t).tolist()),
+                "to_world": mi.ScalarTransform4f(sensor["to_world"]),
                 "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
                          "pixel_format": "rgb", "sample_border": True},
                 "sampler": {"type": "independent", "sample_count": spp},

@@ -125,8 +125,8 @@ def test_splits_holdout_resume_determinism_dataset(tmp_path):
     assert len(ds) == 6
     item = ds[0]
     assert item["image"].shape == (3, 64, 64) and item["mask"].shape == (1, 64, 64)
-    assert item["keypoints"].shape == (14, 3) and item["camera"]["quaternion"].shape == (4,)
-    assert item["vertices"].shape[1] == 3 and item["faces"].dtype == torch.int64
+    assert item["keypoints"].shape == (14, 3) and item["gt_wp_quaternion"].shape == (4,)
+    assert item["gt_vertices"].shape[1] == 3 and item["gt_faces"].dtype == torch.int64
     assert len(RenderedCollection(tmp_path / "a", split="test")) >= 3
 
 

@@ -7,6 +7,7 @@ import pytest
 from PIL import Image
 
 from vmr.data.backgrounds import davis_sequences
+from vmr.data.crop import ndc_to_crop_pixels
 from vmr.data.realvideo import RealVideo
 from vmr.data.registry import resolve_data_root
 
@@ -23,7 +24,9 @@ def test_davis_sequences_load():
     item = ds[5]
     assert item["image"].shape == (3, 64, 64) and item["mask"].shape == (1, 64, 64)
     assert 0.1 < item["mask"].mean() < 0.9
-    assert item["keypoints"] is None
+    # no keypoint files: a zero (K, 3) array of the category's K, flagged
+    assert item["category"] == "quadruped" and not item["has_keypoints"]
+    assert item["keypoints"].shape == (14, 3) and not item["keypoints"].any()
     # the crop maps back onto the full-frame mask
     rec = ds.record(5)
     _, full = ds.full_frame(5)
@@ -55,7 +58,9 @@ def test_folder_with_keypoints(tmp_path):
     it = ds[2]
     kp = it["keypoints"].numpy()
     assert kp[:, 2].tolist() == [1.0, 0.0]
-    np.testing.assert_allclose(ds.record(2).to_frame(kp[:1, :2]), [[14.0, 15.0]], atol=1e-4)
+    assert it["has_keypoints"]
+    # keypoints are in the crop's NDC (y up): back to crop pixels, then to the full frame
+    np.testing.assert_allclose(ds.record(2).to_frame(ndc_to_crop_pixels(kp[:1, :2], 32)), [[14.0, 15.0]], atol=1e-4)
     assert it["image"][1].max() > 0.9  # green object inside the crop
 
 

@@ -28,6 +28,9 @@ import cv2
 import numpy as np
 from PIL import Image
 
+from vmr.data.dataset import read_index
+from vmr.data.imageio import read_mask, read_rgb
+
 
 def _tile(rgb: np.ndarray, mask: np.ndarray | None, kps, size: int) -> np.ndarray:
     """(S, S, 3) uint8 with the mask outline (green) and keypoints (red: visible, blue ring: hidden)."""
@@ -50,12 +53,9 @@ def _tile(rgb: np.ndarray, mask: np.ndarray | None, kps, size: int) -> np.ndarra
     return img
 
 
-def _read_rgb(path) -> np.ndarray:
-    return np.asarray(Image.open(path).convert("RGB"))
-
-
-def _read_mask(path) -> np.ndarray:
-    return np.asarray(Image.open(path).convert("L")) > 127
+def _stored_keypoints(kp: dict) -> list[tuple[float, float, int, int]]:
+    """A stored keypoint record -> [(u, v, visible, present)] in crop pixels."""
+    return [(u, v, vi, pr) for (u, v), vi, pr in zip(kp["uv"], kp["visible"], kp["present"])]
 
 
 def contact_sheet(directory, out_png, max_tiles: int = 64, tile: int = 128, columns: int | None = None) -> Path:
@@ -65,31 +65,23 @@ def contact_sheet(directory, out_png, max_tiles: int = 64, tile: int = 128, colu
     ``max_tiles`` frames evenly spaced in time (labelled with the frame index).
     """
     d = Path(directory)
-    index_path = d / "index.json"
-    if not index_path.exists():
-        raise FileNotFoundError(f"{d} has no index.json (not a collection or video made by vmr data)")
-    index = json.loads(index_path.read_text())
+    index = read_index(d)
     tiles, labels = [], []
     if index.get("kind") == "collection":
         for s in index["samples"][:max_tiles]:
             stem = d / "samples" / s["id"]
-            meta = json.loads(Path(f"{stem}.json").read_text())
-            kp = meta["keypoints"]
-            kps = [(u, v, vi, pr) for (u, v), vi, pr in zip(kp["uv"], kp["visible"], kp["present"])]
-            tiles.append(_tile(_read_rgb(f"{stem}.rgb.png"), _read_mask(f"{stem}.mask.png"), kps, tile))
+            kps = _stored_keypoints(json.loads(Path(f"{stem}.json").read_text())["keypoints"])
+            tiles.append(_tile(read_rgb(f"{stem}.rgb.png"), read_mask(f"{stem}.mask.png"), kps, tile))
             labels.append(f"{s['asset'].split('/')[-1]} {s['split']}")
-    elif index.get("kind") == "video":
+    else:
         n = index["num_frames"]
         pick = np.unique(np.linspace(0, n - 1, min(max_tiles, n)).round().astype(int))
         ann = json.loads((d / "annotations.json").read_text())["frames"]
         for i in pick:
-            kp = ann[i]["keypoints"]
-            kps = [(u, v, vi, pr) for (u, v), vi, pr in zip(kp["uv"], kp["visible"], kp["present"])]
-            tiles.append(_tile(_read_rgb(d / "frames" / f"{i:05d}.png"), _read_mask(d / "masks" / f"{i:05d}.png"),
+            kps = _stored_keypoints(ann[i]["keypoints"])
+            tiles.append(_tile(read_rgb(d / "frames" / f"{i:05d}.png"), read_mask(d / "masks" / f"{i:05d}.png"),
                                kps, tile))  # fmt: skip
             labels.append(f"frame {i}")
-    else:
-        raise ValueError(f"{index_path}: unknown kind {index.get('kind')!r}")
     if not tiles:
         raise ValueError(f"{d} holds no samples")
     cols = columns or int(np.ceil(np.sqrt(len(tiles))))
@@ -124,7 +116,8 @@ def _view_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--background", default="mixed",
                    help="mixed|davis|davis-inpaint|solid|none or a folder of images (default mixed)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--data-root", default=None, help="asset / DAVIS data folder (default ../shared/data)")
+    p.add_argument("--data-root", default=None,
+                   help="asset / DAVIS data folder (default: $VMR_DATA, else ../shared/data next to the project)")
     p.add_argument("--padding", type=float, default=0.15, help="crop padding fraction each side (default 0.15)")
 
 

@@ -26,33 +26,41 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vmr.data.imageio import binary_mask
+
 DEFAULT_PADDING = 0.15
 BORDERS = {"constant": cv2.BORDER_CONSTANT, "reflect": cv2.BORDER_REFLECT_101, "replicate": cv2.BORDER_REPLICATE}
 
 
 def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float]:
-    """(H, W) mask (bool, or numbers > 0.5 / > 127 for uint8) -> continuous edges (x0, y0, x1, y1).
+    """(H, W) mask (any dtype, thresholded by :func:`vmr.data.imageio.binary_mask`) -> continuous edges
+    (x0, y0, x1, y1).
 
     Raises ValueError on an empty mask or one that is not 2-D.
     """
-    m = _binary(mask)
+    m = binary_mask(mask)
     ys, xs = np.nonzero(m)
     if xs.size == 0:
         raise ValueError(f"mask of shape {m.shape} is empty (no foreground pixel); cannot crop around it")
     return float(xs.min()) - 0.5, float(ys.min()) - 0.5, float(xs.max()) + 0.5, float(ys.max()) + 0.5
 
 
-def _binary(mask: np.ndarray) -> np.ndarray:
-    m = np.asarray(mask)
-    if m.ndim == 3 and m.shape[2] == 1:
-        m = m[..., 0]
-    if m.ndim != 2:
-        raise ValueError(f"mask: expected shape (H, W), got {m.shape}")
-    if m.dtype == bool:
-        return m
-    if m.dtype == np.uint8:
-        return m > 127
-    return m > 0.5
+def crop_pixels_to_ndc(uv: np.ndarray, size: int) -> np.ndarray:
+    """(..., 2) crop pixel (u right, v down; centre of pixel c at c) -> (..., 2) float32 NDC of the crop.
+
+    The rasterizer's convention (``renderers.cameras``) for an S x S image: x right, y up,
+    crop edges at -1 and +1; concretely x = (2 u + 1 - S) / S and y = (S - 1 - 2 v) / S.
+    """
+    p = np.asarray(uv, dtype=np.float64)
+    s = float(size)
+    return np.stack(((2 * p[..., 0] + 1 - s) / s, (s - 1 - 2 * p[..., 1]) / s), axis=-1).astype(np.float32)
+
+
+def ndc_to_crop_pixels(xy: np.ndarray, size: int) -> np.ndarray:
+    """(..., 2) crop NDC -> (..., 2) float64 crop pixels; the inverse of :func:`crop_pixels_to_ndc`."""
+    p = np.asarray(xy, dtype=np.float64)
+    s = float(size)
+    return np.stack(((p[..., 0] * s + s - 1) / 2, (s - 1 - p[..., 1] * s) / 2), axis=-1)
 
 
 def crop_box(
@@ -154,12 +162,12 @@ class CropRecord:
 
     def crop_mask(self, mask: np.ndarray) -> np.ndarray:
         """(H, W) mask -> (S, S) bool mask (area-weighted coverage > 0.5)."""
-        m = _binary(mask).astype(np.float32)
+        m = binary_mask(mask).astype(np.float32)
         return self.crop_image(m, border="constant", interpolation="linear") > 0.5
 
     def uncrop_mask(self, mask_crop: np.ndarray) -> np.ndarray:
         """(S, S) crop mask -> (H, W) bool full-frame mask (zero outside the box)."""
-        m = _binary(mask_crop).astype(np.float32)
+        m = binary_mask(mask_crop).astype(np.float32)
         if m.shape != (self.size, self.size):
             raise ValueError(f"mask of shape {m.shape}: expected ({self.size}, {self.size})")
         inv = cv2.invertAffineTransform(self.affine())
@@ -187,7 +195,7 @@ def record_for_bbox(bbox, size: int, frame_size: tuple[int, int], padding: float
 
 def record_for_mask(mask: np.ndarray, size: int, padding: float = DEFAULT_PADDING, **jitter) -> CropRecord:
     """The crop record of a full-frame mask (H, W); ValueError when the mask is empty."""
-    m = _binary(mask)
+    m = binary_mask(mask)
     return record_for_bbox(mask_bbox(m), size, m.shape, padding, **jitter)
 
 
@@ -201,7 +209,7 @@ def crop(image: np.ndarray, mask: np.ndarray, size: int, padding: float = DEFAUL
         ValueError: empty mask, or image and mask of different sizes.
     """
     img = np.asarray(image)
-    m = _binary(mask)
+    m = binary_mask(mask)
     if img.shape[:2] != m.shape:
         raise ValueError(f"image of shape {img.shape} and mask of shape {m.shape} differ in size")
     rec = record_for_mask(m, size, padding)

@@ -1,117 +1,174 @@
 """``torch.utils.data.Dataset`` readers of the folders made by ``vmr data collection`` / ``vmr data video``.
 
-Both read lazily (index / annotation JSON at construction, images per item) and return the
-same item dict as :class:`vmr.data.realvideo.RealVideo`, plus ground truth::
+Both read lazily (index / annotation JSON at construction, images per item) and return a
+:class:`vmr.data.types.DatasetItem`, the format :class:`vmr.data.realvideo.RealVideo` returns
+too; batch them with :func:`vmr.data.types.collate`.
 
-    {"image": (3, S, S) float32 [0, 1], "mask": (1, S, S) float32 {0, 1},
-     "keypoints": (K, 3) float32 (u, v, visible) in crop pixels (u right, v down, pixel centre c at c),
-     "camera": {"K": (3, 3), "R": (3, 3), "t": (3,), "scale": (1,), "translation": (2,),
-                "quaternion": (4,)} float32 tensors (OpenCV camera and its weak-perspective twin),
-     "crop": CropRecord dict, "id": str, "asset": str, "split": str (collections),
-     "frame_index": int (videos), "frame_time": float,
-     "vertices": (V, 3) float32 and "faces": (F, 3) int64 when ``load_mesh``}
+Ground truth (the renderer's camera, the pose time, the asset, the GT mesh) sits under keys
+starting with ``gt_``. ``ground_truth=False`` (what a model's training loader uses) reads none of
+it: the items hold only what a real dataset would (image, mask, keypoints, crop box), and the
+reader's own records keep only the ids, splits and keypoint annotations, so nothing derived from
+the renderer's cameras or meshes reaches the model.
 
-Collections mixing categories have different keypoint counts per item; keep one category per
-collection (or a custom collate) when batching.
+Collections mixing categories with different keypoint counts cannot be batched (collate raises,
+naming ``keypoints``); keep one category per collection.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
-from vmr.data.collection import SPLITS
+from vmr.data.crop import CropRecord, crop_pixels_to_ndc
+from vmr.data.imageio import mask_tensor, read_mask, read_rgb, rgb_tensor
+from vmr.data.types import SPLITS, DatasetItem
 
-
-def _image(path) -> torch.Tensor:
-    a = np.asarray(Image.open(path).convert("RGB"), dtype=np.float32) / 255.0
-    return torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))
-
-
-def _mask(path) -> torch.Tensor:
-    return torch.from_numpy((np.asarray(Image.open(path).convert("L")) > 127).astype(np.float32))[None]
+KINDS = ("collection", "video")
+#: The index entries a reader keeps with ``ground_truth=False`` (no config, assets, light).
+ANNOTATION_INDEX_KEYS = {"collection": ("kind", "version", "splits"),
+                         "video": ("kind", "version", "category", "num_frames", "fps", "size", "keypoint_names",
+                                   "eval_frames")}  # fmt: skip
 
 
-def _keypoints(kp: dict) -> torch.Tensor:
-    uv = np.asarray(kp["uv"], np.float32).reshape(-1, 2)
-    vis = np.asarray(kp["visible"], np.float32).reshape(-1, 1)
-    return torch.from_numpy(np.concatenate([uv, vis], 1))
+def read_index(root, kind: str | None = None) -> dict:
+    """``root/index.json`` of a folder made by ``vmr data``; ``kind`` "collection" / "video" / None (either).
 
-
-def _camera(cam: dict) -> dict:
-    wp = cam["weak_perspective"]
-    f = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
-    return {"K": f(cam["K"]), "R": f(cam["R"]), "t": f(cam["t"]), "scale": f([wp["scale"]]),
-            "translation": f(wp["translation"]), "quaternion": f(wp["quaternion"])}  # fmt: skip
-
-
-def _read_index(root: Path, kind: str) -> dict:
+    Raises FileNotFoundError (with the command that makes one) or ValueError (another kind).
+    """
+    root = Path(root)
     p = root / "index.json"
     if not p.exists():
-        raise FileNotFoundError(f"{root} has no index.json; make it with `vmr data {kind} --out {root}`")
+        made_by = f"`vmr data {kind} --out {root}`" if kind else "`vmr data collection` or `vmr data video`"
+        raise FileNotFoundError(f"{root} has no index.json (not a folder made by vmr data); make one with {made_by}")
     index = json.loads(p.read_text())
-    if index.get("kind") != kind:
-        raise ValueError(f"{p} is a {index.get('kind')!r} folder, not a {kind!r}")
+    allowed = (kind,) if kind else KINDS
+    if index.get("kind") not in allowed:
+        raise ValueError(f"{p} is a {index.get('kind')!r} folder, expected {' or '.join(map(repr, allowed))}")
     return index
 
 
-class RenderedCollection(torch.utils.data.Dataset):
-    """A rendered collection (``vmr.data.collection`` layout).
+def keypoints_ndc(kp: dict, size: int) -> tuple[torch.Tensor, bool]:
+    """A stored keypoint record {"uv" crop pixels, "visible", "present"} -> ((K, 3) float32 NDC rows, any present).
+
+    Rows of keypoints the topology lacks (present 0) are (0, 0, 0); see :class:`DatasetItem`.
+    """
+    uv = np.asarray(kp["uv"], np.float64).reshape(-1, 2)
+    vis = np.asarray(kp["visible"], np.float32).reshape(-1)
+    present = np.asarray(kp.get("present", np.ones(len(uv))), bool).reshape(-1)
+    out = np.zeros((len(uv), 3), np.float32)
+    out[:, :2] = crop_pixels_to_ndc(uv, size)
+    out[:, 2] = vis
+    out[~present] = 0.0
+    return torch.from_numpy(out), bool(present.any())
+
+
+def _ground_truth(cam: dict, frame_time: float, asset: str) -> dict:
+    """The ``gt_`` camera entries of a :class:`DatasetItem` from a stored camera record."""
+    wp = cam["weak_perspective"]
+    f = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
+    return {"gt_K": f(cam["K"]), "gt_R": f(cam["R"]), "gt_t": f(cam["t"]), "gt_wp_scale": f(wp["scale"]),
+            "gt_wp_translation": f(wp["translation"]), "gt_wp_quaternion": f(wp["quaternion"]),
+            "gt_wp_z0": f(wp["z0"]), "gt_frame_time": float(frame_time), "gt_asset": str(asset)}  # fmt: skip
+
+
+def _item(rgb_path, mask_path, keypoints: dict, crop: dict, category: str, name: str, item_id: str,
+          frame_index: int) -> DatasetItem:  # fmt: skip
+    """The annotation part of an item (no ground truth) from the stored files of one image."""
+    rec = CropRecord.from_dict(crop)
+    kp, has_kp = keypoints_ndc(keypoints, rec.size)
+    item: DatasetItem = {
+        "image": rgb_tensor(read_rgb(rgb_path)), "mask": mask_tensor(read_mask(mask_path)), "keypoints": kp,
+        "has_keypoints": has_kp, "crop_box": torch.tensor(rec.box, dtype=torch.float32),
+        "frame_size": torch.tensor(rec.frame_size, dtype=torch.int64), "category": category, "name": name,
+        "id": item_id, "frame_index": int(frame_index),
+    }  # fmt: skip
+    return item
+
+
+class _Reader(torch.utils.data.Dataset):
+    """What both readers share: the options, their checks and the last step of ``__getitem__``."""
+
+    def _open(self, root, kind: str, ground_truth: bool, load_mesh: bool, transform, name: str | None) -> dict:
+        """Check the options, set the attributes and return the full index (``self.index`` is filtered)."""
+        if load_mesh and not ground_truth:
+            raise ValueError("load_mesh=True needs ground_truth=True (the GT mesh is ground truth)")
+        if transform is not None and not callable(transform):
+            raise TypeError(f"transform must be callable (item -> item); got {type(transform).__name__}")
+        self.root = Path(root)
+        index = read_index(self.root, kind)
+        names = next(iter(index.get("assets", {}).values()), {}).get("keypoint_names", index.get("keypoint_names"))
+        self.keypoint_names: list[str] = list(names or [])
+        self.index = index if ground_truth else {k: index[k] for k in ANNOTATION_INDEX_KEYS[kind] if k in index}
+        self.ground_truth, self.load_mesh, self.transform = bool(ground_truth), bool(load_mesh), transform
+        self.name = name or self.root.resolve().name
+        return index
+
+    def _finish(self, item: DatasetItem) -> DatasetItem:
+        return item if self.transform is None else self.transform(item)
+
+
+class RenderedCollection(_Reader):
+    """A rendered collection (``vmr.data.collection`` layout), one :class:`DatasetItem` per sample.
 
     Args:
         root: the collection folder.
         split: "train" | "val" | "test" | "all".
-        load_mesh: also return the GT mesh (vertices, faces).
+        ground_truth: add the ``gt_`` entries (camera, pose time, asset); False reads none of them.
+        load_mesh: also add the GT mesh (``gt_vertices``, ``gt_faces``); needs ``ground_truth``.
         assets: keep only these asset names (default all).
+        transform: called on every item, returning the item to use (e.g. augmentation).
+        name: the items' ``name`` (default: the folder's name).
     """
 
-    def __init__(self, root, split: str = "train", load_mesh: bool = False, assets: list[str] | None = None):
-        self.root = Path(root)
-        self.index = _read_index(self.root, "collection")
+    def __init__(self, root, split: str = "train", load_mesh: bool = False, assets: list[str] | None = None,
+                 ground_truth: bool = True, transform: Callable[[DatasetItem], DatasetItem] | None = None,
+                 name: str | None = None):  # fmt: skip
         if split not in SPLITS + ("all",):
             raise ValueError(f"split={split!r}: expected one of {SPLITS + ('all',)}")
-        self.samples = [s for s in self.index["samples"] if split == "all" or s["split"] == split]
+        index = self._open(root, "collection", ground_truth, load_mesh, transform, name)
+        samples = [s for s in index["samples"] if split in ("all", s["split"])]
         if assets is not None:
-            self.samples = [s for s in self.samples if s["asset"] in set(assets)]
-        self.split, self.load_mesh = split, load_mesh
+            samples = [s for s in samples if s["asset"] in set(assets)]
+        # without ground truth keep only what identifies a sample (no asset, no pose time)
+        self.samples = samples if ground_truth else [{"id": s["id"], "split": s["split"]} for s in samples]
+        self.split = split
 
     def __len__(self) -> int:
         return len(self.samples)
 
-    @property
-    def keypoint_names(self) -> list[str]:
-        a = next(iter(self.index["assets"].values()), {})
-        return a.get("keypoint_names", [])
-
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i: int) -> DatasetItem:
         s = self.samples[i]
         stem = self.root / "samples" / s["id"]
         meta = json.loads(Path(f"{stem}.json").read_text())
-        item = {
-            "image": _image(f"{stem}.rgb.png"), "mask": _mask(f"{stem}.mask.png"),
-            "keypoints": _keypoints(meta["keypoints"]), "camera": _camera(meta["camera"]),
-            "crop": meta["camera"]["crop"], "id": s["id"], "asset": s["asset"], "split": s["split"],
-            "frame_time": float(meta["frame_time"]),
-        }  # fmt: skip
+        cam = meta["camera"]
+        item = _item(f"{stem}.rgb.png", f"{stem}.mask.png", meta["keypoints"], cam["crop"], meta["category"],
+                     self.name, s["id"], -1)  # fmt: skip
+        if self.ground_truth:
+            item.update(_ground_truth(cam, meta["frame_time"], meta["asset"]))
         if self.load_mesh:
             with np.load(f"{stem}.mesh.npz") as z:
-                item["vertices"] = torch.from_numpy(z["vertices"])
-                item["faces"] = torch.from_numpy(z["faces"].astype(np.int64))
-        return item
+                item["gt_vertices"] = torch.from_numpy(z["vertices"].astype(np.float32))
+                item["gt_faces"] = torch.from_numpy(z["faces"].astype(np.int64))
+        return self._finish(item)
 
 
-class RenderedVideo(torch.utils.data.Dataset):
-    """A ground-truth video (``vmr.data.video`` layout), one frame per item."""
+class RenderedVideo(_Reader):
+    """A ground-truth video (``vmr.data.video`` layout), one :class:`DatasetItem` per frame.
 
-    def __init__(self, root, load_mesh: bool = False):
-        self.root = Path(root)
-        self.index = _read_index(self.root, "video")
-        self.frames = json.loads((self.root / "annotations.json").read_text())["frames"]
-        self.load_mesh = load_mesh
+    Args: as :class:`RenderedCollection` (``root``, ``ground_truth``, ``load_mesh``, ``transform``, ``name``).
+    """
+
+    def __init__(self, root, load_mesh: bool = False, ground_truth: bool = True,
+                 transform: Callable[[DatasetItem], DatasetItem] | None = None, name: str | None = None):  # fmt: skip
+        self._open(root, "video", ground_truth, load_mesh, transform, name)
+        frames = json.loads((self.root / "annotations.json").read_text())["frames"]
+        # without ground truth keep only the annotations a real video has (keypoints, crop)
+        keep = None if ground_truth else ("index", "keypoints")
+        self.frames = [a if keep is None else {k: a[k] for k in keep} | {"crop": a["camera"]["crop"]} for a in frames]
         self._mesh = None
 
     def __len__(self) -> int:
@@ -122,21 +179,23 @@ class RenderedVideo(torch.utils.data.Dataset):
         return list(self.index["eval_frames"])
 
     def meshes(self) -> tuple[np.ndarray, np.ndarray]:
-        """All GT meshes: vertices (N, V, 3) float32 world, faces (F, 3) int64."""
+        """All GT meshes: vertices (N, V, 3) float32 world, faces (F, 3) int64 (needs ``ground_truth``)."""
+        if not self.ground_truth:
+            raise ValueError("this RenderedVideo was made with ground_truth=False: it does not read the GT meshes")
         if self._mesh is None:
             with np.load(self.root / "meshes.npz") as z:
-                self._mesh = (z["vertices"], z["faces"].astype(np.int64))
+                self._mesh = (z["vertices"].astype(np.float32), z["faces"].astype(np.int64))
         return self._mesh
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i: int) -> DatasetItem:
         a = self.frames[i]
-        item = {
-            "image": _image(self.root / "frames" / f"{i:05d}.png"), "mask": _mask(self.root / "masks" / f"{i:05d}.png"),
-            "keypoints": _keypoints(a["keypoints"]), "camera": _camera(a["camera"]), "crop": a["camera"]["crop"],
-            "frame_index": i, "frame_time": float(a["frame_time"]), "asset": self.index["asset"],
-        }  # fmt: skip
+        crop = a["crop"] if "crop" in a else a["camera"]["crop"]
+        item = _item(self.root / "frames" / f"{i:05d}.png", self.root / "masks" / f"{i:05d}.png", a["keypoints"],
+                     crop, self.index["category"], self.name, f"{i:05d}", i)  # fmt: skip
+        if self.ground_truth:
+            item.update(_ground_truth(a["camera"], a["frame_time"], self.index["asset"]))
         if self.load_mesh:
             v, f = self.meshes()
-            item["vertices"] = torch.from_numpy(v[i])
-            item["faces"] = torch.from_numpy(f)
-        return item
+            item["gt_vertices"] = torch.from_numpy(v[i])
+            item["gt_faces"] = torch.from_numpy(f)
+        return self._finish(item)

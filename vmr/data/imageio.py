@@ -4,7 +4,8 @@
 - :func:`read_mask`: a mask file -> (H, W) bool by :func:`binary_mask`.
 - :func:`binary_mask`: the threshold rule, also used on arrays already in memory
   (:mod:`vmr.data.crop`): True where the value is above half of full scale, i.e. bool as is,
-  uint8 > 127, other integers > half their dtype's maximum, floats > 0.5; a colour mask
+  8- and 16-bit images (uint8, uint16) > 127 / > 32767, any other dtype (floats in [0, 1],
+  integer label arrays {0, 1}) > 0.5; a colour mask
   (H, W, C) counts a pixel when any of its colour channels does (the alpha channel of grey + alpha
   and RGBA images is ignored).
 - :func:`rgb_tensor` / :func:`mask_tensor`: the dataset items' tensors, (3, H, W) float32 in
@@ -34,7 +35,7 @@ def binary_mask(mask: np.ndarray) -> np.ndarray:
         raise ValueError(f"mask: expected shape (H, W) or (H, W, C), got {m.shape}")
     if m.dtype == bool:
         return m
-    if np.issubdtype(m.dtype, np.integer):
+    if m.dtype in (np.uint8, np.uint16):  # image file formats: half of full scale
         return m > np.iinfo(m.dtype).max // 2
     return m > 0.5
 

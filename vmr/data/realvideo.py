@@ -11,9 +11,10 @@ Inputs:
   with a ``"visible": false`` or ``"flags": {"occluded": true}`` entry counts as invisible).
 
 Each item is one frame cropped with :mod:`vmr.data.crop` (padded square around the mask's
-bounding box, resized to S): ``{"image": (3, S, S) float32 in [0, 1], "mask": (1, S, S) float32
-{0, 1}, "keypoints": (K, 3) float32 (u, v, visible) in crop pixels or None, "crop": CropRecord
-dict, "frame_index": int, "name": str}``.
+bounding box, resized to S), as a :class:`vmr.data.types.DatasetItem` (the format of the
+rendered readers, without ground truth): keypoints (K, 3) in the crop's NDC, all zero with
+``has_keypoints`` False for a frame without a keypoint file; K is the length of
+``keypoint_names`` (given, else the category's list, else the labels of the first keypoint file).
 
 Problems and how they are handled (``on_error``):
 
@@ -33,10 +34,19 @@ import cv2
 import numpy as np
 import torch
 
-from vmr.data.backgrounds import IMAGE_EXTS, read_mask, read_rgb
-from vmr.data.crop import DEFAULT_PADDING, CropRecord, mask_bbox, record_for_bbox
+from vmr.data.crop import DEFAULT_PADDING, CropRecord, crop_pixels_to_ndc, mask_bbox, record_for_bbox
+from vmr.data.data_root import resolve_data_root
+from vmr.data.imageio import IMAGE_EXTS, image_size, list_images, mask_tensor, read_mask, read_rgb, rgb_tensor
+from vmr.data.keypoints import KEYPOINT_NAMES
+from vmr.data.types import DatasetItem
 
-VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+#: Categories of the DAVIS 2016 sequences that show one animal (``RealVideo.davis``'s default).
+DAVIS_CATEGORIES = {
+    "bear": "quadruped", "blackswan": "bird", "camel": "quadruped", "cows": "quadruped", "dog": "quadruped",
+    "dog-agility": "quadruped", "elephant": "quadruped", "flamingo": "bird", "goat": "quadruped",
+    "horsejump-high": "quadruped", "horsejump-low": "quadruped", "mallard-fly": "bird", "mallard-water": "bird",
+    "rhino": "quadruped",
+}  # fmt: skip
 
 
 def read_video(path) -> list[np.ndarray]:
@@ -54,10 +64,6 @@ def read_video(path) -> list[np.ndarray]:
     if not frames:
         raise ValueError(f"video {path} has no readable frame")
     return frames
-
-
-def _images(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTS)
 
 
 def read_labelme(path, names: list[str] | None = None) -> tuple[list[str], np.ndarray]:
@@ -90,18 +96,28 @@ class RealVideo(torch.utils.data.Dataset):
         frames: video file or folder of frame images.
         masks: folder of mask PNGs.
         keypoints: folder of Labelme JSON files, or None.
-        keypoint_names: the keypoint order (default: the labels of the first JSON file, in order).
+        keypoint_names: the keypoint order (default: the category's list, else the labels of the
+            first JSON file, in order; none without either).
         size: S of the square crops.
         padding: crop padding fraction (the project's rule, 0.15).
         on_error: "raise" or "skip" (see the module docstring).
         name: a name for reports (default: the frames' folder or file stem).
+        category: the animal's category ("bird", "quadruped"; "" = unknown): the items' ``category``
+            and the default keypoint list.
+        transform: called on every item (a :class:`~vmr.data.types.DatasetItem`), returning the item to use.
     """
 
     def __init__(self, frames, masks, keypoints=None, keypoint_names: list[str] | None = None, size: int = 128,
-                 padding: float = DEFAULT_PADDING, on_error: str = "raise", name: str | None = None):  # fmt: skip
+                 padding: float = DEFAULT_PADDING, on_error: str = "raise", name: str | None = None,
+                 category: str = "", transform=None):  # fmt: skip
         if on_error not in ("raise", "skip"):
             raise ValueError(f"on_error={on_error!r}: expected 'raise' or 'skip'")
+        if category and category not in KEYPOINT_NAMES:
+            raise ValueError(f"category={category!r}: expected one of {sorted(KEYPOINT_NAMES)} or ''")
+        if transform is not None and not callable(transform):
+            raise TypeError(f"transform must be callable (item -> item); got {type(transform).__name__}")
         self.size, self.padding, self.on_error = int(size), float(padding), on_error
+        self.category, self.transform = category, transform
         frames, masks = Path(frames), Path(masks)
         self.name = name or frames.stem
         self.skipped: list[tuple[int, str]] = []
@@ -110,7 +126,7 @@ class RealVideo(torch.utils.data.Dataset):
         mask_files = sorted(masks.glob("*.png"))
         if frames.is_dir():
             self._video = None
-            frame_files = _images(frames)
+            frame_files = list_images(frames)
             if not frame_files:
                 raise ValueError(f"no images ({', '.join(IMAGE_EXTS)}) in frame folder {frames}")
             by_stem = {m.stem: m for m in mask_files}
@@ -130,17 +146,19 @@ class RealVideo(torch.utils.data.Dataset):
         kp_dir = Path(keypoints) if keypoints is not None else None
         if kp_dir is not None and not kp_dir.is_dir():
             raise FileNotFoundError(f"keypoint folder {kp_dir} does not exist")
-        self.keypoint_names = keypoint_names
-        if kp_dir is not None and keypoint_names is None:
+        if keypoint_names is None and category:
+            keypoint_names = KEYPOINT_NAMES[category]
+        if keypoint_names is None and kp_dir is not None:
             first = sorted(kp_dir.glob("*.json"))
-            self.keypoint_names = read_labelme(first[0])[0] if first else []
+            keypoint_names = read_labelme(first[0])[0] if first else []
+        self.keypoint_names: list[str] = list(keypoint_names or [])
         self._items = []  # (frame index, frame source, mask path, keypoint json or None, bbox)
         for idx, (src, mpath) in enumerate(pairs):
             if mpath is None:
                 self._problem(idx, f"frame {idx} ({src}) has no mask in {masks}")
                 continue
             m = read_mask(mpath)
-            hw = self._video[idx].shape[:2] if self._video is not None else _image_size(src)
+            hw = self._video[idx].shape[:2] if self._video is not None else image_size(src)
             if m.shape != hw:
                 self._problem(idx, f"frame {idx}: mask {mpath.name} is {m.shape[1]}x{m.shape[0]} but the frame is "
                                    f"{hw[1]}x{hw[0]}")  # fmt: skip
@@ -165,13 +183,23 @@ class RealVideo(torch.utils.data.Dataset):
         self.skipped.append((idx, reason))
 
     @classmethod
-    def davis(cls, sequence: str, data_root=None, **kwargs) -> RealVideo:
-        """A DAVIS 2016 480p sequence under ``data_root/davis2016`` (default ``../shared/data``)."""
-        from vmr.data.backgrounds import default_data_root
+    def davis(cls, sequence: str, data_root=None, category: str | None = None, **kwargs) -> RealVideo:
+        """A DAVIS 2016 480p sequence under ``<data root>/davis2016`` (no keypoints).
 
-        base = Path(data_root if data_root is not None else default_data_root()) / "davis2016"
-        return cls(base / "JPEGImages" / "480p" / sequence, base / "Annotations" / "480p" / sequence,
-                   name=sequence, **kwargs)  # fmt: skip
+        The data root is :func:`vmr.data.data_root.resolve_data_root`'s (``data_root``, else
+        ``VMR_DATA``, else ``../shared/data``); ``category`` defaults to :data:`DAVIS_CATEGORIES`'s.
+        """
+        if category is None:
+            if sequence not in DAVIS_CATEGORIES:
+                raise ValueError(f"DAVIS sequence {sequence!r} has no known category; pass category='bird' or "
+                                 f"'quadruped' (known: {sorted(DAVIS_CATEGORIES)})")  # fmt: skip
+            category = DAVIS_CATEGORIES[sequence]
+        base = resolve_data_root(data_root) / "davis2016"
+        frames = base / "JPEGImages" / "480p" / sequence
+        if not frames.is_dir():
+            have = sorted(p.name for p in (base / "JPEGImages" / "480p").glob("*") if p.is_dir())
+            raise FileNotFoundError(f"DAVIS sequence {sequence!r} not found at {frames} (available: {have})")
+        return cls(frames, base / "Annotations" / "480p" / sequence, name=sequence, category=category, **kwargs)
 
     def __len__(self) -> int:
         return len(self._items)
@@ -191,34 +219,28 @@ class RealVideo(torch.utils.data.Dataset):
         img = self._video[idx] if self._video is not None else read_rgb(src)
         return img, read_mask(mpath)
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i: int) -> DatasetItem:
         if not -len(self) <= i < len(self):
             raise IndexError(f"index {i} out of range for {len(self)} frames")
         i = i % len(self)
-        idx, src, _, kp_path, _, _ = self._items[i]
+        idx, _, _, kp_path, _, _ = self._items[i]
         img, mask = self.full_frame(i)
         rec = self.record(i)
-        image = rec.crop_image(img, border="constant").astype(np.float32) / 255.0
-        out = {
-            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
-            "mask": torch.from_numpy(rec.crop_mask(mask).astype(np.float32))[None],
-            "keypoints": None,
-            "crop": rec.to_dict(),
-            "frame_index": idx,
+        kp = np.zeros((len(self.keypoint_names), 3), np.float32)
+        if kp_path is not None:
+            _, kp = read_labelme(kp_path, self.keypoint_names)
+            present = (kp[:, 2] > 0) | (kp[:, :2] != 0).any(1)
+            kp[:, :2] = np.where(present[:, None], crop_pixels_to_ndc(rec.to_crop(kp[:, :2]), self.size), 0.0)
+        item: DatasetItem = {
+            "image": rgb_tensor(rec.crop_image(img, border="constant")),
+            "mask": mask_tensor(rec.crop_mask(mask)),
+            "keypoints": torch.from_numpy(kp),
+            "has_keypoints": kp_path is not None,
+            "crop_box": torch.tensor(rec.box, dtype=torch.float32),
+            "frame_size": torch.tensor(rec.frame_size, dtype=torch.int64),
+            "category": self.category,
             "name": self.name,
+            "id": f"{idx:05d}",
+            "frame_index": int(idx),
         }
-        if self.keypoint_names is not None:
-            kp = np.zeros((len(self.keypoint_names), 3), np.float32)
-            if kp_path is not None:
-                _, kp = read_labelme(kp_path, self.keypoint_names)
-                present = (kp[:, 2] > 0) | (kp[:, :2] != 0).any(1)
-                kp[:, :2] = np.where(present[:, None], rec.to_crop(kp[:, :2]), 0.0)
-            out["keypoints"] = torch.from_numpy(kp)
-        return out
-
-
-def _image_size(path: Path) -> tuple[int, int]:
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"cannot read frame {path}")
-    return img.shape[:2]
+        return item if self.transform is None else self.transform(item)

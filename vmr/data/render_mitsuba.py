@@ -7,17 +7,9 @@ texture. Light: a constant environment (``Light.ambient``) plus a directional li
 (``Light.diffuse``); hidden emitters, box pixel filter, ``hdrfilm`` in RGBA so the alpha channel
 is the (anti-aliased) coverage.
 
-Camera conversion (tested: Mitsuba alpha vs the z-buffer mask, IoU > 0.95). The project's
-camera is OpenCV: X_cam = R X_world + t with x right, y down, z forward. Mitsuba's perspective
-sensor looks along +z of its ``to_world`` with +y up and +x to the LEFT of the image
-(``look_at`` builds columns (left, up, dir, origin)). So::
-
-    to_world = [[R^T diag(-1, -1, 1), -R^T t], [0, 0, 0, 1]]
-
-and the intrinsics become ``fov`` along x = 2 atan(W / (2 fx)) (fx = fy required) with
-``principal_point_offset_x/y`` = minus the principal point's offset from the image centre in units
-of the image width / height (Mitsuba's pixel centres are at c + 0.5, ours at c, so our
-centred cx = (W - 1) / 2 is Mitsuba's W / 2).
+Camera conversion: :func:`renderers.reference.mitsuba.opencv_sensor`, the project's one OpenCV ->
+Mitsuba sensor mapping (tested here: Mitsuba alpha vs the z-buffer mask with an off-centre
+principal point, IoU > 0.95).
 
 Colours: inputs are display sRGB; reflectances are converted to linear, and the linear
 render is composited over the (linearised) background and encoded back to sRGB.
@@ -35,21 +27,13 @@ import os
 
 import numpy as np
 
+from renderers.reference.mitsuba import opencv_sensor
 from vmr.data.render_fast import Light, composite, zbuffer_view
+from vmr.data.srgb import linear_from_srgb, srgb_from_linear
 
 DEFAULT_VARIANT = "scalar_rgb"
 DEFAULT_SPP = 32
 _LLVM_DEFAULT = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
-
-
-def srgb_to_linear(c):
-    c = np.clip(np.asarray(c, np.float32), 0, 1)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
-def linear_to_srgb(c):
-    c = np.clip(np.asarray(c, np.float32), 0, 1)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055).astype(np.float32)
 
 
 def _mitsuba(variant: str):
@@ -66,48 +50,33 @@ def _mitsuba(variant: str):
     return mi
 
 
-def sensor_to_world(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(4, 4) Mitsuba sensor to_world of an OpenCV camera with world -> camera R (3, 3), t (3,)."""
-    R = np.asarray(R, np.float64)
-    t = np.asarray(t, np.float64).reshape(3)
-    m = np.eye(4)
-    m[:3, :3] = R.T @ np.diag([-1.0, -1.0, 1.0])
-    m[:3, 3] = -R.T @ t
-    return m
-
-
 def sensor_dict(K, R, t, size, spp: int, seed: int = 0) -> dict:
-    """Mitsuba perspective sensor (dict) matching the OpenCV camera K, R, t for an (H, W) image."""
+    """Mitsuba perspective sensor (dict) matching the OpenCV camera K, R, t for an (H, W) image (or S).
+
+    The camera conversion is :func:`renderers.reference.mitsuba.opencv_sensor`'s; this adds the
+    film (RGBA, box filter) and the sampler. ValueError for non-square pixels or skew. Needs a
+    Mitsuba variant selected (:func:`render_mitsuba` does that first).
+    """
+    import mitsuba as mi  # a variant is set: render_mitsuba calls _mitsuba first
+
     h, w = (size, size) if np.isscalar(size) else (int(size[0]), int(size[1]))
-    K = np.asarray(K, np.float64)
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    if abs(fx - fy) > 1e-6 * max(abs(fx), 1.0) or abs(K[0, 1]) > 1e-9:
-        raise ValueError(f"render_mitsuba needs square pixels without skew (fx == fy, K[0,1] == 0); got K={K.tolist()}")
+    sensor = opencv_sensor(K, R, t, (h, w))
     return {
         "type": "perspective",
-        "fov": math.degrees(2 * math.atan(w / (2 * fx))),
-        "fov_axis": "x",
-        "principal_point_offset_x": (w / 2 - cx - 0.5) / w,
-        "principal_point_offset_y": (h / 2 - cy - 0.5) / h,
+        **sensor,
         "near_clip": 0.01,
         "far_clip": 1000.0,
-        "to_world": _mi_transform(sensor_to_world(R, t)),
+        "to_world": mi.ScalarTransform4f(sensor["to_world"]),
         "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "rgba", "rfilter": {"type": "box"}},
         "sampler": {"type": "independent", "sample_count": int(spp), "seed": int(seed)},
     }
-
-
-def _mi_transform(m):
-    import mitsuba as mi
-
-    return mi.ScalarTransform4f(m.tolist())
 
 
 def _mesh(mi, vertices, faces, colors):
     kind, col = colors
     v = np.asarray(vertices, np.float32)
     f = np.asarray(faces, np.int64)
-    col = srgb_to_linear(col)
+    col = linear_from_srgb(col)
     if kind == "face":  # unshare: each corner gets its face's colour, faces get flat normals
         v = v[f].reshape(-1, 3)
         vc = np.repeat(col, 3, axis=0)
@@ -169,8 +138,8 @@ def render_mitsuba(vertices, faces, colors, K, R, t, size: int, light: Light | N
     img = np.array(mi.render(scene, seed=int(seed)), dtype=np.float32).reshape(hw[0], hw[1], 4)
     alpha = np.clip(img[..., 3], 0.0, 1.0)
     rgb_lin = np.clip(img[..., :3], 0.0, None)  # premultiplied by coverage (missed rays are 0)
-    bg_lin = None if background is None else srgb_to_linear(background)
-    out = {"rgb": linear_to_srgb(composite(rgb_lin, alpha, bg_lin)), "alpha": alpha}
+    bg_lin = None if background is None else linear_from_srgb(background)
+    out = {"rgb": srgb_from_linear(composite(rgb_lin, alpha, bg_lin)), "alpha": alpha}
     if with_mask:
         depth, index = zbuffer_view(vertices, faces, K, R, t, hw, renderer)
         out.update(mask=index >= 0, depth=depth, face_index=index)
