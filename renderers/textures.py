@@ -41,12 +41,23 @@ def sample_uv_image(uv_image: torch.Tensor, uvs: torch.Tensor, align_corners: bo
 
     Args:
         uv_image: (B, 3, Huv, Wuv) colours (the model's predicted texture map).
-        uvs: (B, F, T, 2) or (F, T, 2) (shared by the batch) UVs; u right, v up (OBJ / glTF
-            convention: v = 0 is the bottom row of the image).
+        uvs: (B, F, T, 2) or (F, T, 2) (shared by the batch) UVs in [0, 1]; u right, v up: v = 0
+            is the bottom row of the image (the OBJ convention, which ``vmr.data`` stores).
+            glTF's TEXCOORD_n is v-down (v = 0 is the top row): pass (u, 1 - v) for glTF UVs.
+        align_corners: ``grid_sample``'s flag. False (default): u = 0 and u = 1 are the outer
+            edges of the first and last texel columns; True: their centres.
 
     Returns:
-        (B, F, T, 3) surface textures for the rasterizer. Differentiable w.r.t. both inputs
+        (B, F, T, 3) surface textures for the rasterizer. Concretely, with the default,
+        ``out[b, f, t]`` is ``uv_image[b, :, r, c]`` interpolated at column c = u Wuv - 1/2,
+        row r = (1 - v) Huv - 1/2 (border values outside). Differentiable w.r.t. both inputs
         (the model's texture flow predicts ``uvs``).
+
+    How it differs from :func:`renderers.sampling.sample_at_ndc` (which samples rendered or input
+    images at the renderer's NDC points): UVs span [0, 1] over each side of the texture whatever
+    its aspect ratio, with v up from the bottom edge; NDC spans [-1, 1] over the shorter side of
+    the image (pixels square), y up from the image centre. Both use ``grid_sample`` with
+    ``padding_mode="border"``; here the grid is ``(2u - 1, 1 - 2v)``.
     """
     checks.check_tensor(uv_image, "uv_image")
     checks.check_float(uv_image, "uv_image")
