@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -14,14 +11,10 @@ from vmr.data.procedural import loft, procedural_bird
 from vmr.data.registry import RO_ME_BIRDS, RO_ME_QUADRUPEDS, list_assets, load_asset, resolve_data_root
 from vmr.data.threejs import parse_faces
 
-SHARED = Path(os.environ.get("VMR_DATA", Path(__file__).resolve().parents[3] / "shared" / "data"))
-
 
 @pytest.fixture(scope="module")
-def data_root():
-    if not (SHARED / "ro_me_animals").is_dir():
-        pytest.skip(f"shared asset data not found at {SHARED} (set VMR_DATA to the data folder)")
-    return SHARED
+def data_root(need_data):
+    return need_data("ro_me_animals")
 
 
 def _check_common(m, frames=(1, 2)):

@@ -149,13 +149,10 @@ def test_mitsuba_alpha_matches_zbuffer():
     assert out["rgb"].shape == (64, 64, 3) and np.allclose(out["rgb"][0, 0], 0.5, atol=0.01)
 
 
-def test_real_asset_sample(tmp_path):
+def test_real_asset_sample(tmp_path, need_data):
     """One sample of a real ro.me bird through the registry (skips without the shared data)."""
-    from vmr.data.registry import resolve_data_root
-
-    root = resolve_data_root(must_exist=False)
-    if not (root / "ro_me_animals" / "eagle.json").is_file():
-        pytest.skip(f"ro.me assets not found under {root}")
+    need_data("ro_me_animals", "eagle.json")
+    need_data("davis2016")
     cfg = CollectionConfig(assets=["ro_me/eagle"], n=1, size=64, seed=0, background="davis",
                            renderer="fast")
     index = write_collection(cfg, tmp_path, progress=False)

@@ -9,17 +9,13 @@ from PIL import Image
 from vmr.data.backgrounds import davis_sequences
 from vmr.data.crop import ndc_to_crop_pixels
 from vmr.data.realvideo import RealVideo
-from vmr.data.registry import resolve_data_root
-
-DATA = resolve_data_root(must_exist=False)
-HAS_DAVIS = (DATA / "davis2016" / "JPEGImages" / "480p" / "dog").is_dir()
 
 
-@pytest.mark.skipif(not HAS_DAVIS, reason=f"DAVIS 2016 not found under {DATA}/davis2016 (shared data absent)")
-def test_davis_sequences_load():
-    names = [f.name for f, _ in davis_sequences(DATA)]
+def test_davis_sequences_load(need_data):
+    root = need_data("davis2016", "JPEGImages", "480p", "dog")
+    names = [f.name for f, _ in davis_sequences(root)]
     assert {"dog", "camel", "horsejump-high"} <= set(names)
-    ds = RealVideo.davis("dog", DATA, size=64)
+    ds = RealVideo.davis("dog", root, size=64)
     assert len(ds) == 60 and ds.skipped == []
     item = ds[5]
     assert item["image"].shape == (3, 64, 64) and item["mask"].shape == (1, 64, 64)
