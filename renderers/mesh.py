@@ -26,7 +26,11 @@ def face_vertices(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     check_faces(faces, verts.shape[1])
     if faces.device != verts.device:
         raise ValueError(f"faces on {faces.device} but verts on {verts.device}; move them to one device")
-    return verts[:, faces.long()]
+    # index_select backpropagates with index_add_, which sums a vertex's faces in index order on the
+    # CPU; advanced indexing (verts[:, faces]) would sum them with float32 atomics across threads.
+    b, v, c = verts.shape
+    flat = faces.long().reshape(-1)
+    return verts.index_select(1, flat).reshape(b, *faces.shape, c)
 
 
 vertex_colors_to_face_textures = face_vertices

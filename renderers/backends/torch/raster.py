@@ -49,7 +49,7 @@ class _Stats:
 def _chunk(face_vertices: torch.Tensor, settings: RasterSettings, face_range) -> _Chunk:
     pairs = binning.enumerate_pairs(face_vertices, settings, face_range)
     b, f = face_vertices.shape[:2]
-    v = face_vertices.reshape(b * f, 3, 3)[pairs.bf]
+    v = T.gather_rows(face_vertices.reshape(b * f, 3, 3), pairs.bf)
     px = binning.pixel_x(pairs.col, settings, face_vertices.dtype)
     py = binning.pixel_y(pairs.row, settings, face_vertices.dtype)
     return _Chunk(pairs, T.pair_terms(v, px, py, settings))

@@ -134,6 +134,18 @@ def texel_index(wn: torch.Tensor, r: int) -> torch.Tensor:
     return idx.long()
 
 
+def gather_rows(src: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Rows of ``src`` (N, ...) at ``index`` (...) int64 -> (..., *src.shape[1:]).
+
+    Concretely, out[i] = src[index[i]]. The backward sums repeated rows with ``index_add_``, which
+    adds in index order on the CPU; plain advanced indexing backpropagates through
+    ``index_put_(accumulate=True)``, whose float32 CPU kernel adds with atomics across threads
+    (an order that varies run to run).
+    """
+    rows = src.index_select(0, index.reshape(-1))
+    return rows.reshape(*index.shape, *src.shape[1:])
+
+
 def gather_colour(terms: PairTerms, textures_flat: torch.Tensor, face_flat: torch.Tensor,
                   settings: RasterSettings, texels: int) -> torch.Tensor:  # fmt: skip
     """Colour c_f at p for faces ``face_flat`` (...) int64 (flat ids b * F + f) -> (..., 3).
@@ -142,6 +154,6 @@ def gather_colour(terms: PairTerms, textures_flat: torch.Tensor, face_flat: torc
     """
     if settings.texture_type == "vertex":
         corners = face_flat.unsqueeze(-1) * 3 + torch.arange(3, device=face_flat.device)
-        return vertex_colour(terms.wn, textures_flat[corners])
+        return vertex_colour(terms.wn, gather_rows(textures_flat, corners))
     r = int(round(texels**0.5))
-    return textures_flat[face_flat * texels + texel_index(terms.wn, r)]
+    return gather_rows(textures_flat, face_flat * texels + texel_index(terms.wn, r))
