@@ -2,6 +2,16 @@
 
 Importing this package registers the backend; drjit itself is imported only by the loader, after
 :mod:`.llvm` has pointed Dr.Jit at a working libLLVM and checked it in a subprocess.
+
+Modules, by concern (each imports only those above it):
+
+- ``arrays``: Dr.Jit array types, reduce modes, the cached opaque scalars of a call;
+- ``freeze``: recording a phase once per configuration with ``dr.freeze`` and replaying it;
+- ``terms``: the spec's per pixel-face terms (steps 2-7) on flat arrays, one lane per pair;
+- ``pairs``: pair expansion (faces -> the pixel-face pairs that survive the grown-box test);
+- ``passes``: the per-pixel passes (alpha, softmax, z-buffer) of the forward;
+- ``backward``: the hand-written backward of the common modes;
+- ``renderer``: the torch <-> Dr.Jit glue (the Renderer and its autograd Function).
 """
 
 from __future__ import annotations

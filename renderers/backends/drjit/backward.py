@@ -4,15 +4,15 @@ Covered (:func:`supported`): ``dist_mode="euclidean"``, ``alpha_mode`` "prod" or
 ``rgb_mode="softmax"``, both texture types, either facing. Every other mode combination keeps
 Dr.Jit's reverse-mode AD (``renderer._Forward``).
 
-The forward pass (``kernels.rasterize`` without AD) leaves per-pixel sums behind
-(:class:`kernels.PixelState`: L = -sum softplus or sum D, the softmax shift m, the denominator
+The forward pass (``passes.forward``, without AD) leaves per-pixel sums behind
+(:class:`passes.PixelState`: L = -sum softplus or sum D, the softmax shift m, the denominator
 S0 and the output rgb). From them and the output gradients, one small per-pixel kernel forms
 
     ka  = dA/dL-ish factor: gA * exp(L) (prod) or gA / F (sum)
     u_c = g_c / S0,   wv = sum_c g_c rgb_c / S0
 
 and then a single pass over the pairs recomputes each pair's terms (the same formulas as
-``kernels.pair_terms``, which follow ``renderers/backends/torch/terms.py``) and applies the chain
+``terms.pair_terms``, which follow ``renderers/backends/torch/terms.py``) and applies the chain
 rule by hand:
 
     e = D exp((z~ - m)/gamma);  drgb_c/de = (col_c - rgb_c)/S0  ->  G = sum_c u_c col_c - wv
@@ -30,7 +30,11 @@ from __future__ import annotations
 
 import drjit as dr
 
-from . import kernels as K
+from . import passes as P
+from . import terms as T
+from .arrays import SCATTER_MODE, Consts, Dims
+from .freeze import run
+from .pairs import PairArrays, subset
 
 
 def supported(settings) -> bool:
@@ -39,37 +43,6 @@ def supported(settings) -> bool:
         and settings.alpha_mode in ("prod", "sum")
         and settings.rgb_mode == "softmax"
     )
-
-
-def _seg(ax, ay, bx, by, px, py):
-    """Forward of kernels._segment_d2 keeping the intermediates; returns (d2, backward)."""
-    ex, ey = bx - ax, by - ay
-    l2 = ex * ex + ey * ey
-    nonzero = l2 > 0
-    l2s = dr.select(nonzero, l2, 1.0)
-    rx, ry = px - ax, py - ay
-    num = rx * ex + ry * ey
-    traw = dr.select(nonzero, num / l2s, 0.0)
-    tt = dr.clip(traw, 0.0, 1.0)
-    dx, dy = px - (ax + tt * ex), py - (ay + tt * ey)
-    d2 = dx * dx + dy * dy
-
-    def bwd(g):
-        gdx, gdy = 2.0 * dx * g, 2.0 * dy * g
-        gax, gay = -gdx, -gdy
-        gex, gey = -tt * gdx, -tt * gdy
-        gt = -(ex * gdx + ey * gdy)
-        # clamp passes the gradient on [0, 1] (torch: inclusive); t = 0 for a zero-length edge
-        gt = dr.select(nonzero & (traw >= 0.0) & (traw <= 1.0), gt, 0.0)
-        gnum = gt / l2s
-        gl2 = -gnum * traw
-        gax -= ex * gnum
-        gay -= ey * gnum
-        gex += rx * gnum + 2.0 * ex * gl2
-        gey += ry * gnum + 2.0 * ey * gl2
-        return gax - gex, gay - gey, gex, gey
-
-    return d2, bwd
 
 
 def pixel_factors(t, st, grads, settings, n_faces_f):
@@ -86,9 +59,9 @@ def pixel_factors(t, st, grads, settings, n_faces_f):
     return ka, u, wv
 
 
-def _backward_phase(static, fv, tex, pairs: K.Pairs, sel_rgb, sel_alpha, acc, shift, s0, rgb, g, c: K.Consts,
-                    dims: K.Dims):  # fmt: skip
-    """The pair backward as a frozen phase (``kernels.run``): (grad of fv, grad of tex), each
+def _backward_phase(static, fv, tex, pairs: PairArrays, sel_rgb, sel_alpha, acc, shift, s0, rgb, g, c: Consts,
+                    dims: Dims):  # fmt: skip
+    """The pair backward as a frozen phase (``freeze.run``): (grad of fv, grad of tex), each
     where asked for. g: the flat (B, 4, H, W) output gradient; sel_rgb / sel_alpha: None where
     no pair is in the set (or, for sel_alpha, where fv needs no gradient). The gradients are
     allocated here (memsets of the recorded sizes: the sizes are part of ``static``); targets
@@ -99,22 +72,22 @@ def _backward_phase(static, fv, tex, pairs: K.Pairs, sel_rgb, sel_alpha, acc, sh
     gfv = dr.zeros(F, n_fv) if want_fv else None
     gtex = dr.zeros(F, n_tex) if want_tex else None
     dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
-    base = K.plane_index(t, dims, n_pixels, hw)
+    base = P.plane_index(t, dims, n_pixels, hw)
     grads = [dr.gather(F, g, base + dims.planes[k - 1] if k else base) for k in range(4)]
-    st = K.PixelState(pairs, K._crop(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha)
+    st = P.PixelState(pairs, P.crop(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha)
     ka, u, wv = pixel_factors(t, st, grads, modes, dims.n_faces_f)
     if sel_alpha is not None:
-        _alpha_pairs(t, fv, gfv, _subset(t, pairs, sel_alpha), ka, modes, c)
+        _alpha_pairs(t, fv, gfv, subset(pairs, sel_alpha), ka, modes, c)
         dr.eval(gfv)
     if sel_rgb is not None:
-        _rgb_pairs(t, fv, tex, gfv, gtex, _subset(t, pairs, sel_rgb), st, ka, u, wv, modes, c, texels)
+        _rgb_pairs(t, fv, tex, gfv, gtex, subset(pairs, sel_rgb), st, ka, u, wv, modes, c, texels)
     return tuple(x for x in (gfv, gtex) if x is not None)
 
 
-def pair_backward(t, fv, tex, st: K.PixelState, g, settings, c: K.Consts, dims: K.Dims, n_pixels: int,
+def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Dims, n_pixels: int,
                   texels: int, want_fv: bool, want_tex: bool):  # fmt: skip
     """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays, from the
-    forward's :class:`kernels.PixelState` and g, the flat (B, 4, H, W) output gradient.
+    forward's :class:`passes.PixelState` and g, the flat (B, 4, H, W) output gradient.
 
     Two pair kernels: the pairs that reach RGB (``st.sel_rgb``: the full chain) and those kept
     for alpha only (``st.sel_alpha``: coverage only, no depth / colour / barycentric terms). The
@@ -127,14 +100,10 @@ def pair_backward(t, fv, tex, st: K.PixelState, g, settings, c: K.Consts, dims: 
     sel_alpha = st.sel_alpha if n_alpha else None
     widths = (dr.width(st.pairs.bf),) + ((n_rgb,) if n_rgb else ()) + ((n_alpha,) if n_alpha else ())
     hw = settings.height * settings.width
-    static = (t, K.modes_of(settings), n_pixels, hw, texels, dr.width(fv), dr.width(tex), want_fv, want_tex)
-    out = list(K.run(_backward_phase, static, fv, tex, st.pairs, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
-                     st.rgb, g, c, dims, widths=widths))  # fmt: skip
+    static = (t, P.modes_of(settings), n_pixels, hw, texels, dr.width(fv), dr.width(tex), want_fv, want_tex)
+    out = list(run(_backward_phase, static, fv, tex, st.pairs, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
+                   st.rgb, g, c, dims, widths=widths))  # fmt: skip
     return (out.pop(0) if want_fv else None), (out.pop(0) if want_tex else None)
-
-
-def _subset(t, pairs: K.Pairs, sel):
-    return K.Pairs(*(dr.gather(type(x), x, sel) for x in (pairs.bf, pairs.pixel, pairs.px, pairs.py)))
 
 
 def _corners(t, fv, base):
@@ -143,14 +112,10 @@ def _corners(t, fv, base):
 
 def _coverage(x0, y0, x1, y1, x2, y2, px, py, c):
     """Barycentrics, inside, d2 and the backward of d2 -> (area, area_c, w, inside, d2, d2_bwd)."""
-    area = K._cross(x1 - x0, y1 - y0, x2 - x0, y2 - y0)
-    area_c = dr.select(area >= 0, dr.maximum(area, K.AREA_EPS), dr.minimum(area, -K.AREA_EPS))
-    w0 = K._cross(x1 - px, y1 - py, x2 - px, y2 - py) / area_c
-    w1 = K._cross(x2 - px, y2 - py, x0 - px, y0 - py) / area_c
-    w2 = K._cross(x0 - px, y0 - py, x1 - px, y1 - py) / area_c
-    d01, b01 = _seg(x0, y0, x1, y1, px, py)
-    d12, b12 = _seg(x1, y1, x2, y2, px, py)
-    d20, b20 = _seg(x2, y2, x0, y0, px, py)
+    area, area_c, (w0, w1, w2) = T.barycentrics(x0, y0, x1, y1, x2, y2, px, py)
+    d01, b01 = T.segment(x0, y0, x1, y1, px, py)
+    d12, b12 = T.segment(x1, y1, x2, y2, px, py)
+    d20, b20 = T.segment(x2, y2, x0, y0, px, py)
     m01 = dr.minimum(d01, d12)
     d2 = dr.minimum(m01, d20)
     inside = (w0 > 0) & (w1 > 0) & (w2 > 0)
@@ -167,7 +132,7 @@ def _coverage(x0, y0, x1, y1, x2, y2, px, py, c):
     return area, area_c, (w0, w1, w2), inside, d2, d2_bwd
 
 
-def _alpha_pairs(t, fv, gfv, p: K.Pairs, ka, settings, c):
+def _alpha_pairs(t, fv, gfv, p: PairArrays, ka, settings, c):
     """Pairs kept for alpha only: g_a = ka D (prod) | ka D (1 - D) (sum) through a = +-d2/sigma."""
     base = p.bf * 9
     (x0, y0, _), (x1, y1, _), (x2, y2, _) = _corners(t, fv, base)
@@ -177,10 +142,10 @@ def _alpha_pairs(t, fv, gfv, p: K.Pairs, ka, settings, c):
     g_a = dr.gather(t.Float, ka, p.pixel) * (dd if settings.alpha_mode == "prod" else dd * (1.0 - dd))
     g = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
     for k, off in enumerate((0, 1, 3, 4, 6, 7)):
-        K._add(gfv, g[k], base + off, True, K.SCATTER_MODE)
+        P.add(gfv, g[k], base + off, True, SCATTER_MODE)
 
 
-def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, texels):
+def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, st, ka, u, wv, settings, c, texels):
     """Pairs that reach RGB: alpha and the softmax through coverage, depth and colour."""
     F = t.Float
     bf, pixel, px, py = p.bf, p.pixel, p.px, p.py
@@ -191,7 +156,7 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, te
     a = dr.select(inside, d2, -d2) / c.sigma
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
     wsum_raw = wc0 + wc1 + wc2
-    wsum = dr.maximum(wsum_raw, K.WSUM_EPS)
+    wsum = dr.maximum(wsum_raw, T.WSUM_EPS)
     inv_s = 1.0 / wsum
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
     zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
@@ -209,12 +174,7 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, te
         cols = [[dr.gather(F, tex, base + (3 * k + ch)) for ch in range(3)] for k in range(3)]
         col = [wn[0] * cols[0][ch] + wn[1] * cols[1][ch] + wn[2] * cols[2][ch] for ch in range(3)]
     else:
-        r = c.texels
-        rm1 = r - 1.0
-        i = dr.clip(dr.floor(wn[0] * r), 0.0, rm1)
-        j = dr.clip(dr.floor(wn[1] * r), 0.0, rm1)
-        lower = (rm1 - i - j) <= wn[2] * r
-        tbase = (bf * texels + t.UInt32(dr.select(lower, j * r + i, (rm1 - j) * r + (rm1 - i)))) * 3
+        tbase = T.texel_base(t, bf, wn, texels, c)
         col = [dr.gather(F, tex, tbase + ch) for ch in range(3)]
     uu = [dr.gather(F, u[ch], pixel) for ch in range(3)]
     big_g = uu[0] * col[0] + uu[1] * col[1] + uu[2] * col[2] - dr.gather(F, wv, pixel)
@@ -226,10 +186,10 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, te
         if settings.texture_type == "vertex":
             for k in range(3):
                 for ch in range(3):
-                    K._add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), True, K.SCATTER_MODE)
+                    P.add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), True, SCATTER_MODE)
         else:
             for ch in range(3):
-                K._add(gtex, gcol[ch], tbase + ch, True, K.SCATTER_MODE)
+                P.add(gtex, gcol[ch], tbase + ch, True, SCATTER_MODE)
     if gfv is None:
         return
 
@@ -243,11 +203,11 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, te
         for k in range(3):
             g_wn[k] += gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2]
     # w' = clip(w) / max(sum, eps); clip passes on [0, 1]; w = cross / area_c
-    corr = dr.select(wsum_raw >= K.WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
+    corr = dr.select(wsum_raw >= T.WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
     ws = (w0, w1, w2)
     g_w = [dr.select((ws[k] >= 0.0) & (ws[k] <= 1.0), g_wn[k] * inv_s - corr, 0.0) for k in range(3)]
     gc = [g_w[k] * inv_area for k in range(3)]
-    g_area = dr.select((area >= K.AREA_EPS) | (area <= -K.AREA_EPS),
+    g_area = dr.select((area >= T.AREA_EPS) | (area <= -T.AREA_EPS),
                        -(g_w[0] * w0 + g_w[1] * w1 + g_w[2] * w2) * inv_area, 0.0)  # fmt: skip
     # area = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)
     gx0 += g_area * (y1 - y2)
@@ -273,4 +233,4 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: K.Pairs, st, ka, u, wv, settings, c, te
     gy0 -= gc[2] * (x1 - px)
     g = (gx0, gy0, gz[0], gx1, gy1, gz[1], gx2, gy2, gz[2])
     for k in range(9):
-        K._add(gfv, g[k], base + k, True, K.SCATTER_MODE)
+        P.add(gfv, g[k], base + k, True, SCATTER_MODE)

@@ -11,7 +11,7 @@ graph re-runs the forward first). Without an AD graph the output crosses as one 
 Dr.Jit array.
 
 Host time: the work between two host round trips is recorded once per configuration with
-``dr.freeze`` and replayed (``kernels.run``; ``VMR_DRJIT_FREEZE=0`` traces every call), the
+``dr.freeze`` and replayed (``freeze.run``; ``VMR_DRJIT_FREEZE=0`` traces every call), the
 per-call scalars are cached opaque arrays, and every entry from torch opens a new Dr.Jit scope
 (torch runs CUDA backward passes on a thread of its own).
 """
@@ -25,8 +25,11 @@ import torch
 
 from ... import binning
 from ...settings import RasterSettings
+from . import arrays as A
 from . import backward as HB
-from . import kernels as K
+from . import passes as P
+from . import terms as T
+from .pairs import PairArrays, face_box_pairs
 
 _UINT32_LIMIT = 2**32 - 1
 
@@ -62,18 +65,18 @@ def _check_sizes(face_vertices: torch.Tensor, settings: RasterSettings) -> None:
             raise ValueError("too many pixel-face candidates for 32-bit indices; render fewer images")
 
 
-def _pairs(t: K.Types, face_vertices: torch.Tensor, settings: RasterSettings, c: K.Consts, fv=None) -> K.Pairs:
+def _pairs(t: A.Types, face_vertices: torch.Tensor, settings: RasterSettings, c: A.Consts, fv=None) -> PairArrays:
     """Pixel-face pairs passing the exact grown-box test, expanded from each face's conservative
-    pixel box and tested in Dr.Jit (``K.face_box_pairs``). ``fv``: the flat Dr.Jit copy of
+    pixel box and tested in Dr.Jit (``pairs.face_box_pairs``). ``fv``: the flat Dr.Jit copy of
     face_vertices if there is one already (it is detached here)."""
     b, f = face_vertices.shape[:2]
     _check_sizes(face_vertices, settings)
     if fv is None:
         fv = _to_dr(t.Float, face_vertices)
     _sync_torch(face_vertices.device)  # Dr.Jit reads fv on its own stream
-    pairs = K.face_box_pairs(t, dr.detach(fv), c, b * f, f, settings.height, settings.width)
+    pairs = face_box_pairs(t, dr.detach(fv), c, b * f, f, settings.height, settings.width)
     if pairs is None:  # no pair: sizes-0 arrays would not mix with the opaque scalars
-        return K.Pairs(dr.zeros(t.UInt32, 0), dr.zeros(t.UInt32, 0), dr.zeros(t.Float, 0), dr.zeros(t.Float, 0))
+        return PairArrays(dr.zeros(t.UInt32, 0), dr.zeros(t.UInt32, 0), dr.zeros(t.Float, 0), dr.zeros(t.Float, 0))
     return pairs
 
 
@@ -99,9 +102,9 @@ def _ieee(device: torch.device, dtype: torch.dtype):
 class _Forward:
     """One forward evaluation in Dr.Jit (optionally recording AD), kept for the backward pass.
 
-    The common modes (``backward.supported``) take ``kernels.forward`` (frozen phases, no AD
+    The common modes (``backward.supported``) take ``passes.forward`` (frozen phases, no AD
     graph; the hand-written backward where torch asks for gradients); the other modes
-    ``kernels.rasterize``, recording Dr.Jit's AD graph where torch asks for gradients."""
+    ``passes.rasterize``, recording Dr.Jit's AD graph where torch asks for gradients."""
 
     def __init__(self, face_vertices, textures, settings: RasterSettings, grad_fv: bool, grad_tex: bool):
         self.shape = face_vertices.shape
@@ -110,11 +113,11 @@ class _Forward:
         _new_scope(self.device)
         self.dtype = face_vertices.dtype
         self.settings = settings
-        t = K.types_for(self.device.type, self.dtype == torch.float64)
+        t = A.types_for(self.device.type, self.dtype == torch.float64)
         self.t = t
         texels = _texels(textures, settings)
         self.tex_per_face = 3 if settings.texture_type == "vertex" else texels * texels
-        self.c = c = K.make_consts(t, settings, texels)
+        self.c = c = A.make_consts(t, settings, texels)
         b, f = self.shape[:2]
         self.n_pixels = n_pixels = b * settings.height * settings.width
         self.fv = _to_dr(t.Float, face_vertices)
@@ -124,12 +127,12 @@ class _Forward:
         fast = HB.supported(settings)
         self.hand = (grad_fv or grad_tex) and fast
         self.state = self.outs = None
-        self.dims = K.dims_for(t, b * f, f, settings.height, settings.width)
+        self.dims = A.dims_for(t, b * f, f, settings.height, settings.width)
         if fast:
             _check_sizes(face_vertices, settings)
             _sync_torch(self.device)  # Dr.Jit reads fv and tex on its own stream
             with _ieee(self.device, self.dtype):
-                self.packed, self.state = K.forward(t, self.fv, self.tex, settings, c, self.dims, b * f, n_pixels,
+                self.packed, self.state = P.forward(t, self.fv, self.tex, settings, c, self.dims, b * f, n_pixels,
                                                     self.tex_per_face, self.hand)  # fmt: skip
         else:
             with _ieee(self.device, self.dtype):
@@ -139,13 +142,13 @@ class _Forward:
             if grad_tex:
                 dr.enable_grad(self.tex)
             with _ieee(self.device, self.dtype):
-                outs = K.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, self.tex_per_face)
+                outs = P.rasterize(t, self.fv, self.tex, pairs, settings, c, n_pixels, f, self.tex_per_face)
                 if grad_fv or grad_tex:
                     self.outs, self.packed = outs, None
                     dr.eval(*outs)
                 else:  # no AD graph: one (B, 4, H, W) array for torch (no per-plane conversion, no stack)
                     hw = settings.height * settings.width
-                    self.packed = K.pack(t, outs, self.dims, n_pixels, hw)
+                    self.packed = P.pack(t, outs, self.dims, n_pixels, hw)
                     dr.eval(self.packed)
         _sync_drjit(self.device)
         self.consumed = False
@@ -258,18 +261,18 @@ class DrJitRenderer:
         b, f = face_vertices.shape[:2]
         h, w = settings.height, settings.width
         _new_scope(face_vertices.device)
-        t = K.types_for(face_vertices.device.type, face_vertices.dtype == torch.float64)
-        c = K.make_consts(t, settings, 1)
+        t = A.types_for(face_vertices.device.type, face_vertices.dtype == torch.float64)
+        c = A.make_consts(t, settings, 1)
         with _ieee(face_vertices.device, face_vertices.dtype):
             pairs = _pairs(t, face_vertices, settings, c)
             if dr.width(pairs.bf) == 0:
                 full = torch.full((b, h, w), -1, device=face_vertices.device)
                 return full.to(face_vertices.dtype), full.to(torch.int64)
             fv = _to_dr(t.Float, face_vertices)
-            v = K.gather_face(t, fv, pairs.bf)
-            terms = K.pair_terms(t, v, pairs.px, pairs.py, c, settings)
-            zmin, fmin, has = K.zbuffer(t, terms, pairs, b * h * w)
-            per_batch = dr.arange(t.UInt32, b * h * w) // K.opaque(t.UInt32, h * w) * K.opaque(t.UInt32, f)
+            v = T.gather_face(t, fv, pairs.bf)
+            terms = T.pair_terms(t, v, pairs.px, pairs.py, c, settings)
+            zmin, fmin, has = P.zbuffer(t, terms, pairs, b * h * w)
+            per_batch = dr.arange(t.UInt32, b * h * w) // A.opaque(t.UInt32, h * w) * A.opaque(t.UInt32, f)
             depth = dr.select(has, zmin, -1.0)
             index = dr.select(has, t.Int32(fmin - per_batch), -1)
             dr.eval(depth, index)

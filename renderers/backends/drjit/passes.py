@@ -1,0 +1,323 @@
+"""The per-pixel passes of the "drjit" backend: sums, maxima and minima over the pairs of a pixel.
+
+Per pixel, sums use ``scatter_add`` (the softplus sum or D sum of alpha, the two softmax sums),
+maxima and minima ``scatter_reduce`` without gradients (the softmax shift, the z-buffer winner):
+
+- :func:`forward`: the common modes (``backward.supported``) without AD, as frozen phases
+  (``freeze.run``), leaving a :class:`PixelState` for the hand-written backward;
+- :func:`rasterize`: every mode, recording Dr.Jit's AD graph where an input has gradients on;
+- :func:`zbuffer`: the hard winner of each pixel (smallest depth, then lowest face id).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import drjit as dr
+
+from .arrays import PIXEL_MODE, Consts, Dims, Types, div_small, opaque
+from .freeze import run
+from .pairs import Candidates, PairArrays, eval_with_pairs, find_pairs, pairs_of
+from .terms import Terms, coverage, face_colour, gather_face, pair_terms, softplus, texel_base
+
+
+def plane_index(t: Types, dims: Dims, n_pixels: int, hw: int):
+    """Per pixel p = b*H*W + q: the index of its first plane in a (B, 4, H, W) array,
+    b*4*H*W + q = p + 3*H*W*b (the image batch b without integer division where it is exact in
+    floating point, see ``arrays.div_small``); plane k is at this + k*H*W."""
+    lane = dr.arange(t.UInt32, n_pixels)
+    if n_pixels == hw:  # one image
+        return lane
+    if n_pixels < 2**24:
+        batch = t.UInt32(div_small(t.Int32, t.Float, t.Int32(lane), dims.hw_i, dims.hw_f))
+    else:
+        batch = lane // dims.hw_u
+    return lane + batch * dims.planes[2]
+
+
+def _padded(n: int) -> int:
+    """Per-pixel scatter targets are allocated with a power-of-two size: ReduceMode.Expand bakes
+    the target size into the kernel, so this bounds the kernels per pass to one per size class."""
+    return 1 << max(n - 1, 0).bit_length()
+
+
+def crop(t: Types, x, n: int):
+    """The first n entries of a (padded) per-pixel array (a gather fused into its consumers)."""
+    return x if dr.width(x) == n else dr.gather(type(x), x, dr.arange(t.UInt32, n))
+
+
+def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
+    """``count`` evaluated per-pixel arrays filled with ``value``. Allocating (evaluating) every
+    scatter target *before* the scatters lets Dr.Jit fuse all scatters of one pass into one
+    kernel; a target created between scatters would flush the queue and split it."""
+    kind = kind or t.Float
+    n = _padded(n)
+    out = [dr.full(kind, value, n) for _ in range(count)]
+    dr.make_opaque(*out)
+    return out
+
+
+def add(target, value, index, active, mode=None):
+    """``dr.scatter_add`` into a per-pixel target (``PIXEL_MODE`` unless ``mode`` says otherwise)."""
+    dr.scatter_add(target, value, index, active, mode=PIXEL_MODE if mode is None else mode)
+
+
+def _alpha_sum(t: Types, acc, terms: Terms, d, pixel, settings):
+    """Pass 1's alpha statistic (step 4) scattered into acc."""
+    amode, dmode = settings.alpha_mode, settings.dist_mode
+    if amode == "prod" and dmode != "hard":
+        add(acc, -softplus(terms.a), pixel, terms.keep)
+    elif amode == "sum":
+        add(acc, d, pixel, terms.keep)
+    elif amode == "prod":  # hard coverage: any face not skipped
+        add(acc, t.Float(1.0), pixel, terms.keep)
+    else:  # hard alpha: any D > 0.5
+        add(acc, t.Float(1.0), pixel, terms.keep & (dr.detach(d) > 0.5))
+
+
+def _alpha_of(t: Types, acc, settings, n_faces_f):
+    """Alpha from the (cropped) pass-1 statistic; n_faces_f: F as an opaque Float."""
+    if settings.alpha_mode == "prod" and settings.dist_mode != "hard":
+        return 1.0 - dr.exp(acc)
+    if settings.alpha_mode == "sum":
+        return acc / n_faces_f
+    return dr.select(acc > 0, t.Float(1.0), 0.0)
+
+
+def _softmax_shift(t: Types, terms: Terms, d, pairs: PairArrays, c: Consts, settings, n_pixels: int, texels: int,
+                   keep_terms: bool):  # fmt: skip
+    """Pass 1's softmax part: the shift target (a per-pixel max of z~), each pair's code (2
+    reaches RGB, 1 kept for alpha only, 0 skipped: a Bool output makes this kernel much slower)
+    and, where ``keep_terms`` (no AD), what pass 2 needs per pair (D, z~ and the colour key)
+    instead of pass 2 recomputing the pair's terms."""
+    zt = (c.far - terms.zp) / c.depth_range
+    (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
+    dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pairs.pixel, terms.rgb_ok, mode=PIXEL_MODE)
+    code = dr.select(terms.rgb_ok, t.UInt32(2), dr.select(terms.keep, t.UInt32(1), t.UInt32(0)))
+    kept = []
+    if keep_terms:
+        kept = [dr.detach(d), dr.detach(zt)]
+        if settings.texture_type == "vertex":
+            kept += [dr.detach(w) for w in terms.wn]
+        else:
+            kept.append(texel_base(t, pairs.bf, terms.wn, texels, c))
+    return shift, code, kept
+
+
+def _softmax_sums_kept(t: Types, tex, pairs: PairArrays, kept, sel, shift, sums, c: Consts, settings):
+    """Pass 2 from the kept per-pair terms, over the pairs ``sel`` that reach RGB."""
+    pixel2 = dr.gather(t.UInt32, pairs.pixel, sel)
+    d2, zt2 = dr.gather(t.Float, kept[0], sel), dr.gather(t.Float, kept[1], sel)
+    if settings.texture_type == "vertex":
+        base = dr.gather(t.UInt32, pairs.bf, sel) * 9
+        wn2 = [dr.gather(t.Float, w, sel) for w in kept[2:5]]
+        col = [sum(wn2[k] * dr.gather(t.Float, tex, base + (3 * k + ch)) for k in range(3)) for ch in range(3)]
+    else:
+        base = dr.gather(t.UInt32, kept[2], sel)
+        col = [dr.gather(t.Float, tex, base + ch) for ch in range(3)]
+    e = d2 * dr.exp((zt2 - dr.gather(t.Float, shift, pixel2)) / c.gamma)
+    add(sums[0], e, pixel2, True)
+    for ch in range(3):
+        add(sums[ch + 1], e * col[ch], pixel2, True)
+
+
+def _softmax_rgb(t: Types, sums, shift, c: Consts, n_pixels: int):
+    """(S0, rgb) per pixel from the evaluated (padded) softmax sums and shift."""
+    sums = [crop(t, x, n_pixels) for x in sums]
+    e_bg = dr.exp((c.bg_eps - crop(t, shift, n_pixels)) / c.gamma)
+    s0 = sums[0] + e_bg
+    return s0, tuple((sums[ch + 1] + e_bg * c.bg[ch]) / s0 for ch in range(3))
+
+
+def rasterize(t: Types, fv, tex, pairs: PairArrays, settings, c: Consts, n_pixels: int, n_faces: int, texels: int):
+    """Per-pixel (r, g, b, alpha) Float arrays of length n_pixels = B*H*W, AD recorded where fv
+    or tex has gradients enabled: the modes outside ``backward.supported`` (those inside take
+    :func:`forward`; this function serves them as well).
+
+    Kernels: [pass 1] alpha sum + softmax shift (max) or z-buffer depth (min); [hard RGB only]
+    winner's face id (min); [pass 2] the softmax sums or the winner's colour; then one small
+    per-pixel kernel per output.
+    """
+    if dr.width(pairs.bf) == 0:  # nothing reaches any pixel: background, alpha 0, no gradient
+        return background(t, settings, n_pixels)
+    v = gather_face(t, fv, pairs.bf)
+    terms = pair_terms(t, v, pairs.px, pairs.py, c, settings)
+    pixel = pairs.pixel
+    d = coverage(t, terms, settings)
+    softmax = settings.rgb_mode == "softmax"
+
+    # Pass 1: alpha (step 4) and the per-pixel statistic RGB needs -----------------------------
+    (acc,) = _targets(t, n_pixels, 1)
+    _alpha_sum(t, acc, terms, d, pixel, settings)
+    if softmax:
+        keep_terms = not (dr.grad_enabled(fv) or dr.grad_enabled(tex))
+        shift, code, kept = _softmax_shift(t, terms, d, pairs, c, settings, n_pixels, texels, keep_terms)
+        eval_with_pairs(pairs, acc, shift, code, *kept)
+    else:
+        zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
+    alpha = _alpha_of(t, crop(t, acc, n_pixels), settings, opaque(t.Float, float(n_faces)))
+
+    # Pass 2: RGB (step 8) ------------------------------------------------------------------------
+    if softmax:
+        # only the pairs that reach RGB (about half of them on a closed mesh: back faces drop out),
+        # recomputed from the face arrays so that AD sees a second, smaller graph
+        sums = _targets(t, n_pixels, 4)
+        sel = dr.compress(code == 2)
+        if dr.width(sel) > 0 and kept:
+            _softmax_sums_kept(t, tex, pairs, kept, sel, shift, sums, c, settings)
+        elif dr.width(sel) > 0:
+            bf2, pixel2 = dr.gather(t.UInt32, pairs.bf, sel), dr.gather(t.UInt32, pixel, sel)
+            v2 = gather_face(t, fv, bf2)
+            terms2 = pair_terms(t, v2, dr.gather(t.Float, pairs.px, sel), dr.gather(t.Float, pairs.py, sel), c, settings)
+            d2 = coverage(t, terms2, settings)
+            zt2 = (c.far - terms2.zp) / c.depth_range
+            col = face_colour(t, tex, bf2, terms2.wn, settings, texels, c)
+            ok = terms2.rgb_ok
+            m = dr.gather(t.Float, shift, pixel2)
+            arg = dr.select(ok, (zt2 - m) / c.gamma, 0.0)
+            e = dr.select(ok, d2 * dr.exp(arg), 0.0)
+            add(sums[0], e, pixel2, ok)
+            for ch in range(3):
+                add(sums[ch + 1], e * col[ch], pixel2, ok)
+        dr.eval(*sums)
+        _, rgb = _softmax_rgb(t, sums, shift, c, n_pixels)
+    else:
+        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
+        win = _is_winner(t, terms, pairs, zmin, fmin)
+        sums = _targets(t, n_pixels, 3)
+        for ch in range(3):
+            add(sums[ch], col[ch], pixel, win)
+        dr.eval(*sums)
+        sums = [crop(t, x, n_pixels) for x in sums]
+        rgb = tuple(dr.select(has, sums[ch], c.bg[ch]) for ch in range(3))
+    return rgb + (alpha,)
+
+
+def background(t: Types, settings, n_pixels: int):
+    """The (r, g, b, alpha) of an image that no pair reaches."""
+    return tuple(dr.full(t.Float, v, n_pixels) for v in settings.background) + (dr.zeros(t.Float, n_pixels),)
+
+
+def pack(t: Types, outs, dims: Dims, n_pixels: int, hw: int):
+    """The 4 per-pixel outputs written into one (B, 4, H, W) array, in the kernel that computes
+    them (the writes are disjoint: ``NoConflicts`` keeps them in one kernel)."""
+    packed = dr.zeros(t.Float, 4 * n_pixels)
+    base = plane_index(t, dims, n_pixels, hw)
+    for k, o in enumerate(outs):
+        dr.scatter(packed, o, base + dims.planes[k - 1] if k else base, mode=dr.ReduceMode.NoConflicts)
+    return packed
+
+
+# The common modes without AD (``backward.supported``: euclidean, prod / sum alpha, softmax) ----
+# The same passes as :func:`rasterize` (with ``keep_terms``), as frozen phases (``freeze.run``).
+
+
+class Modes(NamedTuple):
+    """The settings the traced code of the frozen passes depends on (part of their key), without
+    the scalars that enter as opaque values: a new sigma must not record the phases again."""
+
+    dist_mode: str
+    alpha_mode: str
+    rgb_mode: str
+    texture_type: str
+    double_sided: bool
+    bg_eps: float  # the softmax shift's initial value (a memset)
+
+
+def modes_of(settings) -> Modes:
+    return Modes(settings.dist_mode, settings.alpha_mode, settings.rgb_mode, settings.texture_type,
+                 settings.double_sided, settings.bg_eps)  # fmt: skip
+
+
+@dataclass
+class PixelState:
+    """What a forward pass of the common modes leaves for the hand-written backward."""
+
+    pairs: PairArrays
+    acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see _padded)
+    shift: object  # softmax shift m (padded)
+    s0: object  # softmax denominator (background included)
+    rgb: tuple
+    sel_rgb: object  # indices of the pairs that reach RGB
+    sel_alpha: object  # indices of the pairs kept for alpha only
+
+
+def _pass1_phase(static, fv, tex, cand: Candidates, c: Consts, dims: Dims):
+    """The pairs, pass 1 (alpha statistic, softmax shift, the kept per-pair terms) and the masks
+    of the pairs that reach RGB and (with ``want_alpha``) of those kept for alpha only."""
+    t, modes, small, n_pixels, texels, want_alpha = static
+    pairs = pairs_of(t, cand, c, dims, small)
+    terms = pair_terms(t, gather_face(t, fv, pairs.bf), pairs.px, pairs.py, c, modes)
+    d = coverage(t, terms, modes)
+    (acc,) = _targets(t, n_pixels, 1)
+    _alpha_sum(t, acc, terms, d, pairs.pixel, modes)
+    shift, code, kept = _softmax_shift(t, terms, d, pairs, c, modes, n_pixels, texels, True)
+    eval_with_pairs(pairs, acc, shift, code, *kept)
+    masks = (code == 2, code == 1) if want_alpha else (code == 2,)
+    dr.eval(*masks)  # one kernel for both
+    return pairs, acc, shift, tuple(kept), masks
+
+
+def _pass2_phase(static, tex, pairs: PairArrays, kept, sel, acc, shift, c: Consts, dims: Dims):
+    """Pass 2 (the softmax sums over the pairs ``sel`` that reach RGB, if any) and the outputs:
+    the packed (4, B, H, W) image and (``want_state``) S0 and rgb for the backward."""
+    t, modes, n_pixels, hw, want_state = static
+    sums = _targets(t, n_pixels, 4)
+    if sel is not None:
+        _softmax_sums_kept(t, tex, pairs, kept, sel, shift, sums, c, modes)
+    dr.eval(*sums)
+    s0, rgb = _softmax_rgb(t, sums, shift, c, n_pixels)
+    alpha = _alpha_of(t, crop(t, acc, n_pixels), modes, dims.n_faces_f)
+    packed = pack(t, rgb + (alpha,), dims, n_pixels, hw)
+    out = (packed, s0, rgb) if want_state else (packed,)
+    dr.eval(out)  # one kernel (where frozen, the outputs are evaluated anyway)
+    return out
+
+
+def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, texels: int,
+            want_state: bool):  # fmt: skip
+    """The common modes without AD: (packed (B, 4, H, W) rgba, :class:`PixelState` or None).
+    fv, tex: flat arrays without gradients. Four frozen phases (boxes, lane test, pass 1,
+    pass 2) between a readback and the three compresses."""
+    cand = find_pairs(t, fv, c, dims, n_bf)
+    if cand is None:
+        hw = settings.height * settings.width
+        packed = pack(t, background(t, settings, n_pixels), dims, n_pixels, hw)
+        return packed, (PixelState(None, None, None, None, (), None, None) if want_state else None)
+    modes = modes_of(settings)
+    n_kept = dr.width(cand.kept)
+    widths = (n_bf, dr.width(cand.face1), n_kept)
+    pairs, acc, shift, kept, masks = run(_pass1_phase, (t, modes, n_bf < 2**24, n_pixels, texels, want_state),
+                                         fv, tex, cand, c, dims, widths=widths)  # fmt: skip
+    sel_rgb = dr.compress(masks[0])
+    sel_alpha = dr.compress(masks[1]) if want_state else None
+    n_sel = dr.width(sel_rgb)
+    out = run(_pass2_phase, (t, modes, n_pixels, settings.height * settings.width, want_state), tex, pairs, kept, sel_rgb if n_sel else None,
+              acc, shift, c, dims, widths=(n_kept, n_sel) if n_sel else (n_kept,))  # fmt: skip
+    if not want_state:
+        return out[0], None
+    packed, s0, rgb = out
+    return packed, PixelState(pairs, acc, shift, s0, rgb, sel_rgb, sel_alpha)
+
+
+def zbuffer(t: Types, terms: Terms, pairs: PairArrays, n_pixels: int, extra=None):
+    """Per pixel: depth of the hard winner (inf where none), its flat face id b*F+f (0xFFFFFFFF
+    where none), and whether there is one. ``extra``: a pending target evaluated with pass 1."""
+    cand = terms.rgb_ok & terms.inside01
+    zd = dr.detach(terms.zp)
+    (zmin,) = _targets(t, n_pixels, 1, float("inf"))
+    (fmin,) = _targets(t, n_pixels, 1, 0xFFFFFFFF, t.UInt32)
+    dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=PIXEL_MODE)
+    eval_with_pairs(pairs, zmin, *([extra] if extra is not None else []))
+    at_min = cand & (zd == dr.gather(t.Float, zmin, pairs.pixel))
+    dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=PIXEL_MODE)
+    dr.eval(fmin)
+    zmin, fmin = crop(t, zmin, n_pixels), crop(t, fmin, n_pixels)
+    has = fmin != 0xFFFFFFFF
+    return zmin, fmin, has
+
+
+def _is_winner(t: Types, terms: Terms, pairs: PairArrays, zmin, fmin):
+    cand = terms.rgb_ok & terms.inside01
+    return cand & (pairs.bf == dr.gather(t.UInt32, fmin, pairs.pixel))
