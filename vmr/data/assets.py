@@ -175,7 +175,6 @@ def finish_mesh(source: str | Path, fmt: str, vertices: np.ndarray, faces: np.nd
         validated by :func:`check_mesh` (ValueError naming the field otherwise).
     """
     verts = np.asarray(vertices, dtype=np.float32)
-    faces, flipped = orient_outward(verts, faces)
     name = name or Path(str(source)).stem
     if frame_fn is None:
         rest = verts.copy()
@@ -183,8 +182,10 @@ def finish_mesh(source: str | Path, fmt: str, vertices: np.ndarray, faces: np.nd
         def frame_fn(t: float) -> np.ndarray:
             return rest
 
-    info = {"source": str(source), "format": fmt, "winding_flipped": flipped, **(meta or {})}
-    mesh = AnimatedMesh(name=name, category=category, vertices=verts, faces=faces, num_frames=int(num_frames),
-                        frame_fn=frame_fn, topology=topology or name, meta=info, **attributes)  # fmt: skip
-    check_mesh(mesh)
+    info = {"source": str(source), "format": fmt, **(meta or {})}
+    mesh = AnimatedMesh(name=name, category=category, vertices=verts, faces=np.asarray(faces, dtype=np.int64),
+                        num_frames=int(num_frames), frame_fn=frame_fn, topology=topology or name, meta=info,
+                        **attributes)  # fmt: skip
+    check_mesh(mesh)  # before orienting: the signed volume needs valid indices
+    mesh.faces, mesh.meta["winding_flipped"] = orient_outward(verts, mesh.faces)
     return mesh
