@@ -5,6 +5,7 @@ import torch
 from torch import nn
 
 from vmr.model.network import ModelConfig, Prediction, ReconstructionNet, StageFlags, compose_shape
+from vmr.model.template import find_symmetry
 
 V = 50  # a small vertex count keeps the dV head cheap
 UV = (32, 64)
@@ -86,22 +87,23 @@ def test_stage_flags_freeze_heads_and_zero_dv(default_net):
 
 
 def test_symmetric_dv_mirrors_offsets():
-    # 5 vertices: pairs (0, 3), (1, 4) and centre vertex 2
-    mirror = torch.tensor([3, 4, 2, 0, 1])
+    # 5 vertices: pairs (0, 3) and (1, 4) across x = 0, vertex 2 on the plane
+    verts = torch.tensor([[0.5, 0.1, 0.2], [0.3, -0.4, 0.1], [0.0, 0.7, 0.3], [-0.5, 0.1, 0.2], [-0.3, -0.4, 0.1]])
+    sym = find_symmetry(verts)
     torch.manual_seed(0)
-    net = ReconstructionNet(ModelConfig(num_vertices=5, uv_size=UV, symmetric_dv=True), mirror_index=mirror)
+    net = ReconstructionNet(ModelConfig(num_vertices=5, uv_size=UV, symmetric_dv=True), symmetry=sym)
     assert net.deform.linear.out_features == 3 * 3  # vertices 0, 1, 2 are predicted
     with torch.no_grad():
         net.deform.linear.weight.normal_()
-    with torch.no_grad():
         dv = net(torch.rand(2, 3, 64, 64)).dV
     flip = torch.tensor([-1.0, 1.0, 1.0])
     assert torch.equal(dv[:, 3], dv[:, 0] * flip) and torch.equal(dv[:, 4], dv[:, 1] * flip)
     assert torch.equal(dv[:, 2, 0], torch.zeros(2)) and bool((dv[:, 2, 1:] != 0).all())
-    with pytest.raises(ValueError, match="involution"):
-        ReconstructionNet(ModelConfig(num_vertices=5, uv_size=UV, symmetric_dv=True), torch.tensor([3, 4, 2, 1, 0]))
-    with pytest.raises(ValueError, match="mirror_index"):
+    assert bool((dv[:, 0] != 0).all())
+    with pytest.raises(ValueError, match="symmetry"):
         ReconstructionNet(ModelConfig(num_vertices=5, uv_size=UV, symmetric_dv=True))
+    with pytest.raises(ValueError, match="num_vertices"):
+        ReconstructionNet(ModelConfig(num_vertices=6, uv_size=UV, symmetric_dv=True), symmetry=sym)
 
 
 def test_compose_shape():

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from . import resnet
+from .template import Symmetry, expand_symmetric
 
 ENCODERS = ("resnet18", "resnet50")
 NORMS = ("batch", "group")
@@ -53,7 +54,7 @@ class ModelConfig:
     gn_groups: GroupNorm groups (the flow decoder's narrow convs use gcd(gn_groups, channels)).
     num_bases: N_b shape bases that beta mixes (1: a single template, beta = 1).
     num_vertices: V of the template/bases. uv_size: (H_uv, W_uv) of the texture flow, multiples of 32.
-    symmetric_dv: predict dV for one half (and the centre) and mirror it (needs ``mirror_index``).
+    symmetric_dv: predict dV for one half (and the centre plane) and mirror it (needs the template's Symmetry).
     pool_size: P of the adaptive pool before the neck conv (even, >= 2).
     init_scale: camera scale at initialisation (the scale head's bias; scale = relu(x + 1) + 1e-12).
     init_quaternion: (w, x, y, z), the quaternion head's bias (normalised with the output).
@@ -251,49 +252,35 @@ class CameraHead(nn.Module):
 class DeformHead(nn.Module):
     """feature (B, 200) -> dV (B, V, 3), near zero at initialisation.
 
-    With ``mirror_index`` (V,) long (mirror_index[i] = the vertex at i's mirror image across
-    x = 0; i itself on the plane), only the independent vertices (mirror_index[i] >= i) are
-    predicted; dV of the other one of each pair is the same offset with x negated, and
-    centre vertices get x = 0, so the deformed mesh stays symmetric.
+    With a template ``Symmetry`` (:mod:`vmr.model.template`), only its Vh independent vertices
+    are predicted and :func:`~vmr.model.template.expand_symmetric` mirrors them (x negated on the
+    mirrored side, x = 0 exactly on the centre plane), so the deformed mesh stays symmetric.
     """
 
-    def __init__(self, cfg: ModelConfig, mirror_index: torch.Tensor | None):
+    def __init__(self, cfg: ModelConfig, symmetry: Symmetry | None):
         super().__init__()
-        v = cfg.num_vertices
         if cfg.symmetric_dv:
-            if mirror_index is None:
-                raise ValueError("ModelConfig.symmetric_dv=True needs mirror_index (V,) for the network")
-            mirror_index = torch.as_tensor(mirror_index, dtype=torch.long)
-            if mirror_index.shape != (v,):
-                raise ValueError(f"mirror_index: expected shape (V={v},), got {tuple(mirror_index.shape)}")
-            if int(mirror_index.min()) < 0 or int(mirror_index.max()) >= v:
-                raise ValueError(f"mirror_index: values must lie in [0, {v})")
-            if not torch.equal(mirror_index[mirror_index], torch.arange(v)):
-                raise ValueError("mirror_index: must be an involution (mirror_index[mirror_index[i]] == i)")
-            independent = torch.nonzero(mirror_index >= torch.arange(v)).squeeze(1)
-            # source[i]: the independent vertex whose offset vertex i takes; flip_x[i]: -1 on the mirrored half
-            slot = torch.full((v,), -1, dtype=torch.long)
-            slot[independent] = torch.arange(len(independent))
-            source = torch.where(slot >= 0, slot, slot[mirror_index])
-            sign_x = torch.where(mirror_index == torch.arange(v), 0.0, torch.where(slot >= 0, 1.0, -1.0))
-            self.register_buffer("source", source)
-            self.register_buffer("sign", torch.stack((sign_x, torch.ones(v), torch.ones(v)), dim=-1))
-            predicted = len(independent)
+            if symmetry is None:
+                raise ValueError(
+                    "ModelConfig.symmetric_dv=True needs the template's symmetry (vmr.model.template.Symmetry)"
+                )
+            if symmetry.mirror.numel() != cfg.num_vertices:
+                raise ValueError(
+                    f"symmetry: made for {symmetry.mirror.numel()} vertices, ModelConfig.num_vertices={cfg.num_vertices}"
+                )
+            predicted = symmetry.num_half
         else:
-            if mirror_index is not None:
-                raise ValueError("mirror_index was given but ModelConfig.symmetric_dv is False")
-            self.source = self.sign = None
-            predicted = v
-        self.num_vertices = v
+            if symmetry is not None:
+                raise ValueError("symmetry was given but ModelConfig.symmetric_dv is False")
+            predicted = cfg.num_vertices
+        self.symmetry = symmetry  # plain attribute: expand_symmetric moves its indices to the input's device
         self.linear = nn.Linear(FEATURE_DIM, predicted * 3)
         nn.init.normal_(self.linear.weight, std=DEFORM_INIT_STD)
         nn.init.zeros_(self.linear.bias)
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         d = self.linear(feature).view(feature.shape[0], -1, 3)
-        if self.source is None:
-            return d
-        return d[:, self.source] * self.sign
+        return d if self.symmetry is None else expand_symmetric(d, self.symmetry)
 
 
 class ReconstructionNet(nn.Module):
@@ -301,9 +288,10 @@ class ReconstructionNet(nn.Module):
 
     H, W >= 32 (any size: the adaptive pool fixes the neck's input at P x P). The shape bases
     are not part of the network (they are data: pass them to :func:`compose_shape`).
+    ``symmetry``: the template's ``Symmetry``, required with ``cfg.symmetric_dv``.
     """
 
-    def __init__(self, cfg: ModelConfig | None = None, mirror_index: torch.Tensor | None = None):
+    def __init__(self, cfg: ModelConfig | None = None, symmetry: Symmetry | None = None):
         super().__init__()
         cfg = ModelConfig() if cfg is None else cfg
         if not isinstance(cfg, ModelConfig):
@@ -311,7 +299,7 @@ class ReconstructionNet(nn.Module):
         self.cfg = cfg
         self.encoder = Encoder(cfg)
         self.basis = nn.Linear(FEATURE_DIM, cfg.num_bases)
-        self.deform = DeformHead(cfg, mirror_index)
+        self.deform = DeformHead(cfg, symmetry)
         self.texture = FlowDecoder(cfg)
         self.camera = CameraHead(cfg)
         self.stage = StageFlags()
