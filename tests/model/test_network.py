@@ -106,6 +106,15 @@ def test_symmetric_dv_mirrors_offsets():
         ReconstructionNet(ModelConfig(num_vertices=6, uv_size=UV, symmetric_dv=True), symmetry=sym)
 
 
+def test_load_encoder_weights(default_net):
+    from vmr.model import resnet
+
+    source = resnet.ResNet("resnet18", resnet.group_norm(), num_classes=1000)
+    report = default_net.load_encoder_weights(source.state_dict())
+    assert dict(report.skipped).keys() == {"fc.weight", "fc.bias"} and not report.missing
+    assert torch.equal(default_net.encoder.resnet.layer1[0].conv1.weight, source.layer1[0].conv1.weight)
+
+
 def test_compose_shape():
     bases = torch.randn(3, 4, 3)
     beta = torch.tensor([[1.0, 0.0, 0.0], [0.25, 0.25, 0.5]])
@@ -122,7 +131,7 @@ def test_compose_shape():
 @pytest.mark.parametrize(
     "field,value",
     [("encoder", "resnet34"), ("norm", "instance"), ("uv_size", (48, 64)), ("pool_size", 3), ("num_bases", 0),
-     ("init_scale", 0.0), ("init_quaternion", (0, 0, 0, 0))],
+     ("uv_size", 64), ("init_scale", 0.0), ("init_quaternion", (0, 0, 0, 0)), ("init_quaternion", (1, 0, 0))],
 )  # fmt: skip
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=f"ModelConfig.{field}"):

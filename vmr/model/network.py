@@ -82,16 +82,21 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"ModelConfig.{name}: expected an integer >= 1, got {value!r}")
-        if self.pool_size < 2 or self.pool_size % 2:
+        if not isinstance(self.pool_size, int) or self.pool_size < 2 or self.pool_size % 2:
             raise ValueError(f"ModelConfig.pool_size: expected an even integer >= 2, got {self.pool_size!r}")
         step = 2**FLOW_STAGES
-        if len(tuple(self.uv_size)) != 2 or any(int(s) < step or int(s) % step for s in self.uv_size):
+        uv = self.uv_size
+        if (
+            not isinstance(uv, (tuple, list))
+            or len(uv) != 2
+            or any(not isinstance(s, int) or s < step or s % step for s in uv)
+        ):
             raise ValueError(f"ModelConfig.uv_size: expected (H_uv, W_uv), multiples of {step}, got {self.uv_size!r}")
         object.__setattr__(self, "uv_size", tuple(int(s) for s in self.uv_size))
-        if not self.init_scale > 0:
+        if not (isinstance(self.init_scale, (int, float)) and math.isfinite(self.init_scale) and self.init_scale > 0):
             raise ValueError(f"ModelConfig.init_scale: expected > 0, got {self.init_scale!r}")
-        q = tuple(float(c) for c in self.init_quaternion)
-        if len(q) != 4 or math.hypot(*q) == 0:
+        q = tuple(float(c) for c in self.init_quaternion) if isinstance(self.init_quaternion, (tuple, list)) else ()
+        if len(q) != 4 or not all(map(math.isfinite, q)) or math.hypot(*q) == 0:
             raise ValueError(
                 f"ModelConfig.init_quaternion: expected a nonzero (w, x, y, z), got {self.init_quaternion!r}"
             )
@@ -318,6 +323,11 @@ class ReconstructionNet(nn.Module):
             for p in module.parameters():
                 p.requires_grad_(train)
         self.stage = flags
+
+    def load_encoder_weights(self, source) -> resnet.LoadReport:
+        """Load torchvision ResNet weights (file or state dict) into the encoder's ResNet; see
+        :func:`vmr.model.resnet.load_torchvision_weights` (``fc`` is skipped: the encoder has none)."""
+        return resnet.load_torchvision_weights(self.encoder.resnet, source)
 
     def forward(self, images: torch.Tensor) -> Prediction:
         if not isinstance(images, torch.Tensor):
