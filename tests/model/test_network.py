@@ -130,7 +130,7 @@ def test_compose_shape():
 
 @pytest.mark.parametrize(
     "field,value",
-    [("encoder", "resnet34"), ("norm", "instance"), ("uv_size", (48, 64)), ("pool_size", 3), ("num_bases", 0),
+    [("encoder", "resnet34"), ("norm", "instance"), ("uv_size", (48, 64)), ("pool_size", 3), ("num_bases", 0), ("gn_groups", 24),
      ("uv_size", 64), ("init_scale", 0.0), ("init_quaternion", (0, 0, 0, 0)), ("init_quaternion", (1, 0, 0))],
 )  # fmt: skip
 def test_config_rejects_bad_values(field, value):

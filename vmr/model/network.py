@@ -82,6 +82,8 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"ModelConfig.{name}: expected an integer >= 1, got {value!r}")
+        if resnet.STEM_WIDTH % self.gn_groups:  # every ResNet width is a multiple of the stem's 64
+            raise ValueError(f"ModelConfig.gn_groups: must divide {resnet.STEM_WIDTH}, got {self.gn_groups}")
         if not isinstance(self.pool_size, int) or self.pool_size < 2 or self.pool_size % 2:
             raise ValueError(f"ModelConfig.pool_size: expected an even integer >= 2, got {self.pool_size!r}")
         step = 2**FLOW_STAGES
