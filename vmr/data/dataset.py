@@ -75,18 +75,39 @@ def _ground_truth(cam: dict, frame_time: float, asset: str) -> dict:
             "gt_wp_z0": f(wp["z0"]), "gt_frame_time": float(frame_time), "gt_asset": str(asset)}  # fmt: skip
 
 
-def _item(rgb_path, mask_path, keypoints: dict, crop: dict, category: str, name: str, item_id: str,
-          frame_index: int) -> DatasetItem:  # fmt: skip
-    """The annotation part of an item (no ground truth) from the stored files of one image."""
-    rec = CropRecord.from_dict(crop)
-    kp, has_kp = keypoints_ndc(keypoints, rec.size)
+def make_item(rgb: np.ndarray, mask: np.ndarray, keypoints: torch.Tensor, has_keypoints: bool, record: CropRecord,
+              category: str, name: str, item_id: str, frame_index: int) -> DatasetItem:  # fmt: skip
+    """The annotation part of a :class:`DatasetItem` (every reader builds its items here).
+
+    Args:
+        rgb: (S, S, 3) uint8 crop; mask: (S, S) crop mask (any dtype, the one threshold).
+        keypoints: (K, 3) float32 rows (x, y NDC of the crop, visible); has_keypoints: any annotated.
+        record: the crop's record (S = ``record.size``); the other arguments are the item's fields.
+
+    Raises:
+        ValueError: a crop or keypoint array whose shape does not match (naming it).
+    """
+    s = record.size
+    if np.shape(rgb) != (s, s, 3) or np.shape(mask)[:2] != (s, s):
+        raise ValueError(f"crop of size {s}: got rgb {np.shape(rgb)} and mask {np.shape(mask)}")
+    if keypoints.ndim != 2 or keypoints.shape[1] != 3 or keypoints.dtype != torch.float32:
+        raise ValueError(f"keypoints: expected (K, 3) float32, got {tuple(keypoints.shape)} {keypoints.dtype}")
     item: DatasetItem = {
-        "image": rgb_tensor(read_rgb(rgb_path)), "mask": mask_tensor(read_mask(mask_path)), "keypoints": kp,
-        "has_keypoints": has_kp, "crop_box": torch.tensor(rec.box, dtype=torch.float32),
-        "frame_size": torch.tensor(rec.frame_size, dtype=torch.int64), "category": category, "name": name,
-        "id": item_id, "frame_index": int(frame_index),
+        "image": rgb_tensor(rgb), "mask": mask_tensor(mask), "keypoints": keypoints,
+        "has_keypoints": bool(has_keypoints), "crop_box": torch.tensor(record.box, dtype=torch.float32),
+        "frame_size": torch.tensor(record.frame_size, dtype=torch.int64), "category": str(category),
+        "name": str(name), "id": str(item_id), "frame_index": int(frame_index),
     }  # fmt: skip
     return item
+
+
+def _stored_item(rgb_path, mask_path, keypoints: dict, crop: dict, category: str, name: str, item_id: str,
+                 frame_index: int) -> DatasetItem:  # fmt: skip
+    """:func:`make_item` from the stored files of one rendered image."""
+    rec = CropRecord.from_dict(crop)
+    kp, has_kp = keypoints_ndc(keypoints, rec.size)
+    return make_item(read_rgb(rgb_path), read_mask(mask_path), kp, has_kp, rec, category, name, item_id,
+                     frame_index)  # fmt: skip
 
 
 class _Reader(torch.utils.data.Dataset):
@@ -145,8 +166,8 @@ class RenderedCollection(_Reader):
         stem = self.root / "samples" / s["id"]
         meta = json.loads(Path(f"{stem}.json").read_text())
         cam = meta["camera"]
-        item = _item(f"{stem}.rgb.png", f"{stem}.mask.png", meta["keypoints"], cam["crop"], meta["category"],
-                     self.name, s["id"], -1)  # fmt: skip
+        item = _stored_item(f"{stem}.rgb.png", f"{stem}.mask.png", meta["keypoints"], cam["crop"], meta["category"],
+                            self.name, s["id"], -1)  # fmt: skip
         if self.ground_truth:
             item.update(_ground_truth(cam, meta["frame_time"], meta["asset"]))
         if self.load_mesh:
@@ -190,8 +211,8 @@ class RenderedVideo(_Reader):
     def __getitem__(self, i: int) -> DatasetItem:
         a = self.frames[i]
         crop = a["crop"] if "crop" in a else a["camera"]["crop"]
-        item = _item(self.root / "frames" / f"{i:05d}.png", self.root / "masks" / f"{i:05d}.png", a["keypoints"],
-                     crop, self.index["category"], self.name, f"{i:05d}", i)  # fmt: skip
+        item = _stored_item(self.root / "frames" / f"{i:05d}.png", self.root / "masks" / f"{i:05d}.png",
+                            a["keypoints"], crop, self.index["category"], self.name, f"{i:05d}", i)  # fmt: skip
         if self.ground_truth:
             item.update(_ground_truth(a["camera"], a["frame_time"], self.index["asset"]))
         if self.load_mesh:

@@ -36,7 +36,8 @@ import torch
 
 from vmr.data.crop import DEFAULT_PADDING, CropRecord, crop_pixels_to_ndc, mask_bbox, record_for_bbox
 from vmr.data.data_root import resolve_data_root
-from vmr.data.imageio import IMAGE_EXTS, image_size, list_images, mask_tensor, read_mask, read_rgb, rgb_tensor
+from vmr.data.dataset import make_item
+from vmr.data.imageio import IMAGE_EXTS, image_size, list_images, read_mask, read_rgb
 from vmr.data.keypoints import KEYPOINT_NAMES
 from vmr.data.types import DatasetItem
 
@@ -231,16 +232,6 @@ class RealVideo(torch.utils.data.Dataset):
             _, kp = read_labelme(kp_path, self.keypoint_names)
             present = (kp[:, 2] > 0) | (kp[:, :2] != 0).any(1)
             kp[:, :2] = np.where(present[:, None], crop_pixels_to_ndc(rec.to_crop(kp[:, :2]), self.size), 0.0)
-        item: DatasetItem = {
-            "image": rgb_tensor(rec.crop_image(img, border="constant")),
-            "mask": mask_tensor(rec.crop_mask(mask)),
-            "keypoints": torch.from_numpy(kp),
-            "has_keypoints": kp_path is not None,
-            "crop_box": torch.tensor(rec.box, dtype=torch.float32),
-            "frame_size": torch.tensor(rec.frame_size, dtype=torch.int64),
-            "category": self.category,
-            "name": self.name,
-            "id": f"{idx:05d}",
-            "frame_index": int(idx),
-        }
+        item = make_item(rec.crop_image(img, border="constant"), rec.crop_mask(mask), torch.from_numpy(kp),
+                         kp_path is not None, rec, self.category, self.name, f"{idx:05d}", idx)  # fmt: skip
         return item if self.transform is None else self.transform(item)
