@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import drjit as dr
 
+from ...constants import AREA_EPS, WSUM_EPS
 from . import passes as P
 from . import terms as T
 from .arrays import SCATTER_MODE, Consts, Dims
@@ -156,7 +157,7 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, st, ka, u, wv, settings, c,
     a = dr.select(inside, d2, -d2) / c.sigma
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
     wsum_raw = wc0 + wc1 + wc2
-    wsum = dr.maximum(wsum_raw, T.WSUM_EPS)
+    wsum = dr.maximum(wsum_raw, WSUM_EPS)
     inv_s = 1.0 / wsum
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
     zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
@@ -203,11 +204,11 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, st, ka, u, wv, settings, c,
         for k in range(3):
             g_wn[k] += gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2]
     # w' = clip(w) / max(sum, eps); clip passes on [0, 1]; w = cross / area_c
-    corr = dr.select(wsum_raw >= T.WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
+    corr = dr.select(wsum_raw >= WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
     ws = (w0, w1, w2)
     g_w = [dr.select((ws[k] >= 0.0) & (ws[k] <= 1.0), g_wn[k] * inv_s - corr, 0.0) for k in range(3)]
     gc = [g_w[k] * inv_area for k in range(3)]
-    g_area = dr.select((area >= T.AREA_EPS) | (area <= -T.AREA_EPS),
+    g_area = dr.select((area >= AREA_EPS) | (area <= -AREA_EPS),
                        -(g_w[0] * w0 + g_w[1] * w1 + g_w[2] * w2) * inv_area, 0.0)  # fmt: skip
     # area = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)
     gx0 += g_area * (y1 - y2)

@@ -24,6 +24,7 @@ import drjit as dr
 import torch
 
 from ... import binning
+from ...checks import texels_per_side
 from ...settings import RasterSettings
 from . import arrays as A
 from . import backward as HB
@@ -49,9 +50,10 @@ def _sync_drjit(device: torch.device) -> None:
 
 
 def _texels(textures: torch.Tensor, settings: RasterSettings) -> int:
+    """R of a surface texture (R*R texels per face); for vertex colours 3 (then unused)."""
     if settings.texture_type == "vertex":
         return 3
-    return int(round(textures.shape[2] ** 0.5))
+    return texels_per_side(textures.shape[2])
 
 
 def _check_sizes(face_vertices: torch.Tensor, settings: RasterSettings) -> None:
@@ -84,16 +86,14 @@ def _new_scope(device: torch.device) -> None:
     """Start a new Dr.Jit scope: called on entry from torch (forward, backward, zbuffer). On CUDA,
     torch runs backward passes on its own worker thread, so arrays made by one thread (the
     forward's state; the cached scalars) are used by another; Dr.Jit requires a new scope at each
-    such hand-over (without it: "jitc_assemble(): variable ... depends on ... scope")."""
+    such hand-over."""
     dr.detail.new_scope(dr.JitBackend.CUDA if device.type == "cuda" else dr.JitBackend.LLVM)
 
 
 def _ieee(device: torch.device, dtype: torch.dtype):
-    """CUDA computes with IEEE division, reciprocal and square root: Dr.Jit's default fast-math
-    mode uses approximate ones there, which cost float64 gradients ~1e-5 relative accuracy (seen
-    on an H200: forward exact to 1e-15, gradients off by 1e-5) and float32 texel choices (a
-    surface texel picked by floor(w R) flips where w is off by an ulp: the 20,480-face benchmark
-    case had a pixel off by 0.17 against torch on the same GPU). The LLVM backend is IEEE anyway."""
+    """CUDA computes with IEEE division, reciprocal and square root (Dr.Jit's default fast-math
+    mode uses approximate ones there): float64 gradients keep full accuracy, and a float32 surface
+    texel, picked by floor(w R), is the one the other backends pick. The LLVM backend is IEEE anyway."""
     if device.type == "cuda":
         return dr.scoped_set_flag(dr.JitFlag.FastMath, False)
     return contextlib.nullcontext()

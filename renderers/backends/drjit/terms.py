@@ -11,10 +11,8 @@ from dataclasses import dataclass
 
 import drjit as dr
 
+from ...constants import AREA_EPS, WSUM_EPS
 from .arrays import SCATTER_MODE, Consts, Types
-
-AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2), as in terms.py
-WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5), as in terms.py
 
 
 @dataclass

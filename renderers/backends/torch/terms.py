@@ -6,7 +6,8 @@ statement of the function every backend computes; kernels in other backends foll
 term:
 
 - ``area = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)``: twice the signed area; front-facing iff > 0.
-  For the barycentrics it is clamped to |area| >= 1e-10 with its sign kept (0 counts as +).
+  For the barycentrics it is floored to |area| >= AREA_EPS with its sign kept (0 counts as +);
+  the epsilons and the tie rule of the minima are ``renderers.constants``'.
 - ``w0 = cross(v1-p, v2-p)/area``, ``w1 = cross(v2-p, v0-p)/area``, ``w2 = cross(v0-p, v1-p)/area``.
 - d2: min over edges (v0v1, v1v2, v2v0) of the squared distance to the segment,
   ``t = clamp(dot(p-a, b-a)/|b-a|^2, 0, 1)`` (t = 0 for a zero-length edge).
@@ -19,14 +20,9 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from ...checks import texels_per_side
+from ...constants import AREA_EPS, SOFTPLUS_LINEAR, WSUM_EPS, ZINV_EPS
 from ...settings import RasterSettings
-
-AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2)
-WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5)
-# Floor of sum_k w'_k / z_k. It is > 0 except when every clipped barycentric is exactly 0 (a face
-# collapsed to a point or a line through p), where the spec's z_p = 1/0 is beyond far anyway; the
-# floor keeps that z_p finite (1e12 > far) so that its unused gradient is 0 instead of NaN.
-ZINV_EPS = 1e-12
 
 
 @dataclass
@@ -107,7 +103,7 @@ def coverage(terms: PairTerms, settings: RasterSettings) -> torch.Tensor:
 def neg_log_transmittance(terms: PairTerms) -> torch.Tensor:
     """softplus(a) where kept, 0 elsewhere: the stable summand of L = log(1 - A) = -sum softplus(a)."""
     a = torch.where(terms.keep, terms.a, torch.full_like(terms.a, -30.0))
-    return torch.where(terms.keep, F.softplus(a), torch.zeros_like(a))
+    return torch.where(terms.keep, F.softplus(a, threshold=SOFTPLUS_LINEAR), torch.zeros_like(a))
 
 
 def normalized_depth(terms: PairTerms, settings: RasterSettings) -> torch.Tensor:
@@ -155,5 +151,5 @@ def gather_colour(terms: PairTerms, textures_flat: torch.Tensor, face_flat: torc
     if settings.texture_type == "vertex":
         corners = face_flat.unsqueeze(-1) * 3 + torch.arange(3, device=face_flat.device)
         return vertex_colour(terms.wn, gather_rows(textures_flat, corners))
-    r = int(round(texels**0.5))
+    r = texels_per_side(texels)
     return gather_rows(textures_flat, face_flat * texels + texel_index(terms.wn, r))

@@ -22,9 +22,7 @@ INSTALL_HINT = "pip install 'vmr[warp]'  (warp-lang==1.19.*)"
 def _load():
     import warp as wp
 
-    wp.config.quiet = True  # warp < 1.19; 1.19 reads log_level
-    if hasattr(wp, "LOG_WARNING"):
-        wp.config.log_level = wp.LOG_WARNING
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     from .backend import WarpRenderer
 

@@ -22,6 +22,8 @@ import warp as wp
 from warp._src.types import array_t  # the descriptor wp.launch takes as is (no per-call wp.array)
 
 from ... import binning
+from ...checks import texels_per_side
+from ...constants import RGB_CODES, mode_codes
 from ...settings import RasterSettings
 from . import kernels as K
 
@@ -248,18 +250,11 @@ class _Setup:
         self.bins = binning.TileBins(offsets, faces, ts, tx, ty)
 
 
-def _modes(settings: RasterSettings) -> tuple[int, int, int, int, int]:
-    return (
-        K.DIST_CODES[settings.dist_mode],
-        K.ALPHA_CODES[settings.alpha_mode],
-        K.RGB_CODES[settings.rgb_mode],
-        K.TEXTURE_CODES[settings.texture_type],
-        int(settings.double_sided),
-    )
-
-
-def _texel_side(texels: int, settings: RasterSettings) -> int:
-    return int(round(texels**0.5)) if settings.texture_type == "surface" else 1
+def _texel_side(textures: torch.Tensor | None, settings: RasterSettings) -> int:
+    """R of surface textures (B, F, R*R, 3); 1 for vertex colours or no textures (then unused)."""
+    if textures is None or settings.texture_type != "surface":
+        return 1
+    return texels_per_side(textures.shape[2])
 
 
 def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSettings, rgb_mode: str | None = None):
@@ -282,16 +277,16 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     winner = torch.empty(n_pix, dtype=torch.int32, device=dev)
     texels = tex.shape[2] if tex is not None else 3
     tex_in = tex if tex is not None else _dummy(dt, dev)
-    dist, alpha, rgb, tmode, ds = _modes(settings)
+    dist, alpha, rgb, tmode, ds = mode_codes(settings)
     if rgb_mode is not None:
-        rgb = K.RGB_CODES[rgb_mode]
+        rgb = RGB_CODES[rgb_mode]
     T = _scalar(dt)
     arrays = [_wp(fv.reshape(-1), T), _wp(setup.boxes, T), _wp(tex_in.reshape(-1), T),
               _wp(bins.offsets, wp.int32), _wp(bins.faces, wp.int32)]  # fmt: skip
     outputs = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32), _wp(depth, T)]
     s = settings
     scalars = [
-        f, h, w, s.scale, bins.tiles_x, bins.tiles_y, bins.tile_size, texels, _texel_side(texels, s),
+        f, h, w, s.scale, bins.tiles_x, bins.tiles_y, bins.tile_size, texels, _texel_side(tex, s),
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near, s.bg_eps,
         _background(kern, s.background), dist, alpha, rgb, tmode, ds, int(tex is not None),
     ]  # fmt: skip
@@ -313,10 +308,10 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor,
     texels = tex.shape[2]
     s = settings
     T = _scalar(dt)
-    dist, alpha, rgb, tmode, ds = _modes(s)
+    dist, alpha, rgb, tmode, ds = mode_codes(s)
     head = [_wp(fv.reshape(-1), T), _wp(boxes, T), _wp(tex.reshape(-1), T), _wp(ranges, wp.int32)]
     scalars = [
-        f, s.height, s.width, s.scale, texels, _texel_side(texels, s),
+        f, s.height, s.width, s.scale, texels, _texel_side(tex, s),
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near,
         dist, alpha, rgb, tmode, ds,
     ]  # fmt: skip

@@ -25,25 +25,31 @@ arguments too, so each scalar type compiles once per process (then cached on dis
 
 import warp as wp
 
-# No FMA contraction: with it, CUDA computed a*b - a*b as the rounding error of a*b, not 0, so
-# the barycentrics of a face shrunk to a point (area clamped to 1e-10) came out as noise and its
-# pixels differed from the CPU's (seen on an H100: 0.72 in RGB). Every product is rounded as on
-# the CPU (and in torch), at a negligible cost for these kernels.
+from ...constants import (
+    ALPHA_CODES,
+    AREA_EPS,
+    DIST_CODES,
+    RGB_CODES,
+    SOFTPLUS_LINEAR,
+    TEXTURE_CODES,
+    WSUM_EPS,
+    ZINV_EPS,
+)
+
+# No FMA contraction: every product is rounded on its own, on every device, as on the CPU and in
+# torch; so a*b - a*b is exactly 0 (the cross products of a face shrunk to a point vanish, its area
+# takes the AREA_EPS floor) and CUDA and CPU compute the same barycentrics.
 wp.set_module_options({"fuse_fp": False})
 
-# Mode codes (kernel int arguments), in the order of settings.DIST_MODES etc.
-DIST_CODES = {"euclidean": 0, "barycentric": 1, "hard": 2}
-ALPHA_CODES = {"prod": 0, "sum": 1, "hard": 2}
-RGB_CODES = {"softmax": 0, "hard": 1}
-TEXTURE_CODES = {"surface": 0, "vertex": 1}
-
-AREA_EPS = 1e-10  # |2-D signed area| floor for the barycentrics (spec step 2; terms.AREA_EPS)
-WSUM_EPS = 1e-5  # floor of the clipped barycentric sum (spec step 5; terms.WSUM_EPS)
-ZINV_EPS = 1e-12  # floor of sum_k w'_k / z_k, so z_p stays finite on a face shrunk to a point (terms.ZINV_EPS)
-SOFTPLUS_LINEAR = 20.0  # softplus(a) = a above this, as torch.nn.functional.softplus
+# Mode codes the kernels branch on (int kernel arguments; ``renderers.constants`` derives every
+# code from the settings' mode tuples, and ``constants.mode_codes`` maps a settings object to them).
+EUCLIDEAN, BARYCENTRIC, HARD_COVERAGE = (DIST_CODES[m] for m in ("euclidean", "barycentric", "hard"))
+PROD, SUM = ALPHA_CODES["prod"], ALPHA_CODES["sum"]
+SOFTMAX = RGB_CODES["softmax"]
+VERTEX = TEXTURE_CODES["vertex"]
 
 
-def _build(T):
+def _build_kernels(T):
     vec3 = wp.types.vector(length=3, dtype=T)
     vec4 = wp.types.vector(length=4, dtype=T)
     zero = T(0.0)
@@ -164,7 +170,7 @@ def _build(T):
         if w0 >= zero and w0 <= one and w1 >= zero and w1 <= one and w2 >= zero and w2 <= one:
             inside01 = 1
         a = zero
-        if dist_mode == 0:
+        if dist_mode == EUCLIDEAN:
             d2 = wp.min(
                 wp.min(seg_d2(x0, y0, x1, y1, px, py), seg_d2(x1, y1, x2, y2, px, py)),
                 seg_d2(x2, y2, x0, y0, px, py),
@@ -175,7 +181,7 @@ def _build(T):
                 if d2 >= thr:
                     keep = 0
                 a = -d2 / sigma
-        elif dist_mode == 1:
+        elif dist_mode == BARYCENTRIC:
             m = wp.min(wp.min(w0, w1), w2)
             d = wp.sign(m) * m * m
             if -d >= thr:
@@ -213,7 +219,7 @@ def _build(T):
     @wp.func
     def face_colour(tex: wp.array(dtype=T), tbase: int, wn: vec3, tex_mode: int, R: int):
         """c_f at p (step 7); tbase = flat index of texel 0 of the face."""
-        if tex_mode == 1:
+        if tex_mode == VERTEX:
             c = vec3(zero, zero, zero)
             for k in range(3):
                 o = tbase + 3 * k
@@ -262,7 +268,7 @@ def _build(T):
             if w[k] >= zero and w[k] <= one:
                 gw[k] = gwn[k] / sc + gsc
         # coverage
-        if dist_mode == 0:
+        if dist_mode == EUCLIDEAN:
             inside = w[0] > zero and w[1] > zero and w[2] > zero
             gd2 = ga / sigma
             if not inside:
@@ -308,7 +314,7 @@ def _build(T):
                 g2[1] += e[1]
                 g0[0] += e[2]
                 g0[1] += e[3]
-        elif dist_mode == 1:
+        elif dist_mode == BARYCENTRIC:
             m = wp.min(wp.min(w[0], w[1]), w[2])
             gm = (ga / sigma) * T(2.0) * wp.sign(m) * m
             ties = int(0)  # noqa: UP018
@@ -513,20 +519,20 @@ def _build(T):
             if keep == 0:
                 continue
             d = one
-            if dist_mode != 2:
+            if dist_mode != HARD_COVERAGE:
                 d = sigmoid_(a)
-            if alpha_mode == 0:
-                if dist_mode == 2:
+            if alpha_mode == PROD:
+                if dist_mode == HARD_COVERAGE:
                     hit = 1
                 else:
                     acc = acc - softplus_(a)
-            elif alpha_mode == 1:
+            elif alpha_mode == SUM:
                 acc = acc + d
             else:
                 if d > T(0.5):
                     hit = 1
             if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
-                if rgb_mode == 0:
+                if rgb_mode == SOFTMAX:
                     zt = (far - zp) / far_minus_near
                     if zt > shift:
                         rescale = wp.exp((shift - zt) / gamma)
@@ -543,17 +549,17 @@ def _build(T):
                         best_f = f
                         best_wn = wn
         alpha = zero
-        if alpha_mode == 0:
-            if dist_mode == 2:
+        if alpha_mode == PROD:
+            if dist_mode == HARD_COVERAGE:
                 alpha = T(hit)
             else:
                 alpha = -expm1_(acc)
-        elif alpha_mode == 1:
+        elif alpha_mode == SUM:
             alpha = acc / T(n_faces)
         else:
             alpha = T(hit)
         colour = background
-        if rgb_mode == 0:
+        if rgb_mode == SOFTMAX:
             colour = num / den
         elif best_f >= 0 and has_tex != 0:
             colour = face_colour(tex, (b * n_faces + best_f) * texels * 3, best_wn, tex_mode, tex_r)
@@ -642,32 +648,32 @@ def _build(T):
                 g_alpha = grad_rgba[o + 3 * hw]
                 g_rgb = vec3(grad_rgba[o], grad_rgba[o + hw], grad_rgba[o + 2 * hw])
                 d = one
-                if dist_mode != 2:
+                if dist_mode != HARD_COVERAGE:
                     d = sigmoid_(a)
                 ga = zero
                 gzp = zero
                 gwn = vec3(zero, zero, zero)
                 gc = vec3(zero, zero, zero)
-                if dist_mode != 2:
-                    if alpha_mode == 0:
+                if dist_mode != HARD_COVERAGE:
+                    if alpha_mode == PROD:
                         ga = g_alpha * wp.exp(acc_in[pix]) * d
-                    elif alpha_mode == 1:
+                    elif alpha_mode == SUM:
                         ga = g_alpha * d * (one - d) / T(n_faces)
                 if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
-                    if rgb_mode == 0:
+                    if rgb_mode == SOFTMAX:
                         den = den_in[pix]
                         e = wp.exp(((far - zp) / far_minus_near - shift_in[pix]) / gamma)
                         wgt = d * e
                         cf = face_colour(tex, tbase, wn, tex_mode, tex_r)
                         img = vec3(rgba[o], rgba[o + hw], rgba[o + 2 * hw])
                         g_w = wp.dot(g_rgb, cf - img) / den
-                        if dist_mode != 2:
+                        if dist_mode != HARD_COVERAGE:
                             ga += g_w * d * (one - d) * e
                         gzp = -(g_w * wgt / gamma) / far_minus_near
                         gc = g_rgb * (wgt / den)
                     elif winner_in[pix] == f:
                         gc = g_rgb
-                if tex_mode == 1:
+                if tex_mode == VERTEX:
                     for k in range(3):
                         t = tbase + 3 * k
                         gwn[k] = gc[0] * tex[t] + gc[1] * tex[t + 1] + gc[2] * tex[t + 2]
@@ -694,7 +700,7 @@ def _build(T):
 
 # Both scalar types are built at import, always in the same order: warp hashes a module over all of
 # its kernels, so building one type later would change the hash and compile the module a second time.
-_KERNELS = {wp.float32: _build(wp.float32), wp.float64: _build(wp.float64)}
+_KERNELS = {wp.float32: _build_kernels(wp.float32), wp.float64: _build_kernels(wp.float64)}
 
 
 def kernels(scalar_type) -> dict:
