@@ -44,6 +44,19 @@ def test_missing_data_root_names_the_cli_option_and_the_variable(tmp_path, monke
     assert "data_root=" not in msg
 
 
+def test_a_missing_data_root_leaves_no_output_folder(tmp_path, monkeypatch):
+    from vmr.data.collection import CollectionConfig, write_collection
+    from vmr.data.video import VideoConfig, write_video
+
+    monkeypatch.setenv("VMR_DATA", str(tmp_path / "absent"))
+    with pytest.raises(FileNotFoundError, match="--data-root"):
+        write_video(VideoConfig(asset="ro_me/flamingo", frames=2, renderer="fast"), tmp_path / "v", progress=False)
+    with pytest.raises(FileNotFoundError, match="VMR_DATA"):
+        write_collection(CollectionConfig(assets=["ro_me/eagle"], n=1, renderer="fast"), tmp_path / "c",
+                         progress=False)  # fmt: skip
+    assert not (tmp_path / "v").exists() and not (tmp_path / "c").exists()
+
+
 def _fake_davis(root, sequence="dog", n=3, hw=(100, 128)):  # DavisRegions wants sides >= 96
     fdir = root / "davis2016" / "JPEGImages" / "480p" / sequence
     mdir = root / "davis2016" / "Annotations" / "480p" / sequence

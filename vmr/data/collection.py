@@ -408,7 +408,6 @@ def write_collection(cfg: CollectionConfig, out, data_root=None, progress: bool 
     from vmr.data.backgrounds import make_background_source
 
     out = Path(out)
-    (out / "samples").mkdir(parents=True, exist_ok=True)
     cfg_d = cfg.to_dict()
     cfg_path = out / "config.json"
     if cfg_path.exists() and not overwrite:
@@ -417,11 +416,13 @@ def write_collection(cfg: CollectionConfig, out, data_root=None, progress: bool 
             diff = sorted(k for k in set(old) | set(cfg_d) if old.get(k) != cfg_d.get(k))
             raise ValueError(f"{out} holds a collection made with another config (differs in {diff}); "
                              "use another --out or pass overwrite")  # fmt: skip
-    cfg_path.write_text(json.dumps(cfg_d, indent=1))
     names = expand_assets(cfg.assets)
     meshes = meshes or {}
     prepared = {n: prepare_asset(n, data_root, meshes.get(n)) for n in names}
     bg_source = make_background_source(cfg.background, data_root) if cfg.background != "none" else None
+    # inputs are loaded before anything is written: a failed load leaves no folder behind
+    (out / "samples").mkdir(parents=True, exist_ok=True)
+    cfg_path.write_text(json.dumps(cfg_d, indent=1))
     samples = []
     todo = 0
     for i in tqdm(range(cfg.n), desc=f"collection -> {out}", disable=not progress):

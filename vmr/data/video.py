@@ -104,8 +104,6 @@ def write_video(cfg: VideoConfig, out, data_root=None, mesh=None, progress: bool
     if cfg.frames < 1:
         raise ValueError(f"frames={cfg.frames}: expected >= 1")
     out = Path(out)
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    (out / "masks").mkdir(parents=True, exist_ok=True)
     asset = prepare_asset(cfg.asset, data_root, mesh)
     rng = np.random.default_rng([int(cfg.seed), 7])
     path = camera_path(cfg, rng)
@@ -113,6 +111,9 @@ def write_video(cfg: VideoConfig, out, data_root=None, mesh=None, progress: bool
     bg = None
     if cfg.background != "none":
         bg = make_background_source(cfg.background, data_root).sample(rng, cfg.frame_size)
+    # inputs are loaded before anything is written: a failed load leaves no folder behind
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    (out / "masks").mkdir(parents=True, exist_ok=True)
     speed = cfg.anim_speed if cfg.anim_speed is not None else float(asset.mesh.fps) / cfg.fps
     t0 = rng.uniform(0, max(asset.mesh.num_frames, 1))
     frames_ann, verts_all, times, rgbs = [], [], [], []
