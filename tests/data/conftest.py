@@ -16,8 +16,9 @@ def _need_data(*parts: str):
     root, origin = data_root_candidate()
     need = root.joinpath(*parts)
     if not need.exists():
-        pytest.skip(f"needs the shared data ({need} is absent; data root from {origin}): set {DATA_ENV}=DIR "
-                    f"to the folder holding {'/'.join(parts) or 'ro_me_animals/, davis2016/, ...'}")
+        rel = "/".join(parts)
+        pytest.skip(f"needs {rel} in the data root {root} (from {origin}), which lacks it: set {DATA_ENV} to a "
+                    f"data folder that has {rel} (see ../shared/data/README.md)")
     return root
 
 
