@@ -40,20 +40,21 @@ def binary_mask(mask: np.ndarray) -> np.ndarray:
     return m > 0.5
 
 
+def _imread(path, flags: int, what: str) -> np.ndarray:
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise ValueError(f"cannot read {what} {path}")
+    return img
+
+
 def read_rgb(path) -> np.ndarray:
     """An image file -> (H, W, 3) uint8 RGB; ValueError naming the file when it cannot be read."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(_imread(path, cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
 
 
 def read_mask(path) -> np.ndarray:
     """A mask file (grey, colour or 16-bit) -> (H, W) bool by :func:`binary_mask`."""
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise ValueError(f"cannot read mask {path}")
-    return binary_mask(m)
+    return binary_mask(_imread(path, cv2.IMREAD_UNCHANGED, "mask"))
 
 
 def image_size(path) -> tuple[int, int]:
