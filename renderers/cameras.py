@@ -187,6 +187,7 @@ def weak_perspective(
     dims: dict = {}
     _check_param(quaternion, "quaternion", ("C", 4), dims)
     _check_param(translation, "translation", ("C", 2), dims)
+    checks.check_tensor(scale, "scale")
     _check_param(scale, "scale", ("C",) if scale.dim() == 1 else ("C", 1), dims)
     _check_points(points, {"scale": scale, "translation": translation, "quaternion": quaternion})
     rot = quaternion_to_matrix(quaternion)

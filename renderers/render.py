@@ -17,6 +17,8 @@ the same tensor, unmodified, skips the check (and its device sync).
 
 from __future__ import annotations
 
+import weakref
+
 import torch
 
 from . import checks
@@ -63,8 +65,9 @@ class MeshRenderer(torch.nn.Module):
         get(renderer)  # fail early, with the list of available backends
         self.settings = settings
         self.renderer = renderer
-        # silhouettes need alpha only, which no mode or texture choice changes (spec step 4)
-        self._silhouette_settings = settings.replace(texture_type="vertex")
+        # silhouettes need alpha only, which neither rgb_mode nor the textures change (spec step 4);
+        # vertex textures and softmax RGB are the cheapest RGB work every backend accepts
+        self._silhouette_settings = settings.replace(texture_type="vertex", rgb_mode="softmax")
         self._faces_ok: tuple | None = None
 
     def extra_repr(self) -> str:
@@ -72,10 +75,16 @@ class MeshRenderer(torch.nn.Module):
         return f"renderer={self.renderer!r}, image_size={s.image_size}, sigma={s.sigma:g}, gamma={s.gamma:g}"
 
     # ------------------------------------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_faces_ok"] = None  # a weak reference does not pickle; the next call checks again
+        return state
+
     def _check_faces(self, faces, num_vertices: int, device: torch.device) -> None:
         checks.check_tensor(faces, "faces")
-        key = (faces.data_ptr(), faces._version, tuple(faces.shape), faces.device, faces.dtype, num_vertices)
-        if key == self._faces_ok:
+        # the same tensor object (held weakly), unmodified (version counter), over the same storage
+        key = (faces._version, faces.data_ptr(), tuple(faces.shape), faces.device, faces.dtype, num_vertices)
+        if self._faces_ok is not None and self._faces_ok[0]() is faces and self._faces_ok[1] == key:
             return
         if faces.dtype != torch.int64:
             raise TypeError(f"faces: expected dtype int64, got {faces.dtype}; pass faces.long()")
@@ -85,7 +94,7 @@ class MeshRenderer(torch.nn.Module):
         if faces.device != device:
             raise ValueError(f"faces on {faces.device} but verts on {device}; move them to one device")
         checks.check_index(faces, "faces", num_vertices, "V")
-        self._faces_ok = key
+        self._faces_ok = (weakref.ref(faces), key)
 
     def _face_vertices(self, verts, faces, camera) -> torch.Tensor:
         """verts (B, V, 3), faces (F, 3), camera of batch C -> (N, F, 3, 3) NDC x, y and depth."""
@@ -167,10 +176,11 @@ class MeshRenderer(torch.nn.Module):
             ``out[n, r, c] == forward(verts, faces, textures, camera)[n, 3, r, c]`` for any textures
             (alpha depends on no texture or RGB mode).
 
-        No backend has an alpha-only path today (the RGB passes always run), so this does the
+        No backend has an alpha-only path today (their RGB passes always run), so this does the
         cheapest correct thing: vertex textures of zeros (3 colours per face instead of R*R
-        texels) under the same settings, RGB discarded; the RGB channels get no upstream
-        gradient.
+        texels) with ``rgb_mode="softmax"`` (cheaper than "hard" in the torch backend, and the
+        mode drjit's hand-written backward covers), the other settings unchanged, RGB discarded;
+        the RGB channels get no upstream gradient.
         """
         with _no_autocast(verts):
             fv = self._face_vertices(verts, faces, camera)

@@ -82,13 +82,14 @@ def test_batches_broadcast_like_the_cameras(make):
         torch.testing.assert_close(one_mesh[b : b + 1], mr(v[:1], f, col[:1], make(3)[b]), rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("rgb_mode", ["softmax", "hard"])
 @pytest.mark.parametrize("name", renderers.known())
-def test_silhouette_is_the_alpha_channel_on_every_backend(name):
+def test_silhouette_is_the_alpha_channel_on_every_backend(name, rgb_mode):
     if name not in _available():
         pytest.skip(f"backend {name!r} is not available on the CPU here")
     v, f, col = _mesh(2, torch.float32)
     cam = _persp(2, torch.float32)
-    surface = SETTINGS.replace(texture_type="surface")
+    surface = SETTINGS.replace(texture_type="surface", rgb_mode=rgb_mode)
     mr = MeshRenderer(surface, renderer=name)
     v1 = v.clone().requires_grad_()
     sil = mr.silhouette(v1, f, cam)
@@ -222,3 +223,17 @@ def test_handle_forwards_plain_backend_attributes_only():
         h.rasterize(torch.zeros(2, 3, 3), torch.zeros(1, 2, 3, 3), image_size=4)
     out = h.rasterize(torch.rand(1, 2, 3, 3) + 2, torch.zeros(1, 2, 3, 3), image_size=4, texture_type="vertex")
     assert out.shape == (1, 4, 4, 4)
+
+
+def test_face_check_cache_survives_pickling_and_new_tensors_are_checked():
+    import copy
+
+    v, f, col = _mesh()
+    mr = MeshRenderer(SETTINGS)
+    mr.silhouette(v, f, _weak(1))
+    twin = copy.deepcopy(mr)
+    assert twin._faces_ok is None and torch.equal(twin.silhouette(v, f, _weak(1)), mr.silhouette(v, f, _weak(1)))
+    bad = f.clone()
+    bad[-1, -1] = -1  # a different tensor of the same shape is checked again
+    with pytest.raises(IndexError, match="faces"):
+        mr.silhouette(v, bad, _weak(1))
