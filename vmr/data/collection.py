@@ -96,6 +96,10 @@ class ViewConfig:
     zbuffer: str = "auto"
     background: str = "mixed"
 
+    def to_dict(self) -> dict:
+        """The config as plain JSON values (tuples become lists), as stored in config.json / index.json."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
 
 @dataclass
 class CollectionConfig(ViewConfig):
@@ -104,9 +108,6 @@ class CollectionConfig(ViewConfig):
     seed: int = 0
     hold_out: list[str] = field(default_factory=list)
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
-
-    def to_dict(self) -> dict:
-        return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -62,11 +62,6 @@ class VideoConfig(ViewConfig):
     eval_every: int = 10
     anim_speed: float | None = None
 
-    def to_dict(self) -> dict:
-        import dataclasses
-
-        return json.loads(json.dumps(dataclasses.asdict(self)))
-
 
 def camera_path(cfg: VideoConfig, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray, dict]]:
     """[(R, t, {azimuth, elevation, distance})] for every frame: orbit + dolly + smooth jitter."""
