@@ -16,8 +16,10 @@ thin frozen dataclass wrappers that share one small protocol (:class:`Camera`):
   CMR (Kanazawa et al. 2018, ``orthographic_proj_withz``, the camera the reconstruction paper
   inherits) uses the same (scale, t_x, t_y, quaternion real-first) vector but
   ``proj = s X_rot``, ``xy = proj_xy + t``, ``z = s X_rot_z + offset_z``: its depth is scaled by
-  s and grows with +z (its renderer then mirrors x, see the spec); ours is unscaled and grows
-  with -z, so that the image is not mirrored and the rasterizer's near/far stay meaningful.
+  s and grows with +z, and its depth offset is added after scaling (the image conventions are
+  then its renderer's: NMR / SoftRas, whose mirrored x the spec describes). Ours is unscaled and
+  grows with -z, so the image is not mirrored and near/far bound a depth that does not change
+  when the network changes the scale. Same vector and the same x, y formulas; depth differs.
   :meth:`WeakPerspectiveCamera.from_vector` reads CMR's (B, 7) layout.
 - Pinhole perspective from intrinsics K (pixels, OpenCV: u right, v down, pixel centre of
   column c at u = c) and extrinsics R, t (world -> camera, OpenCV frame: x right, y down,
@@ -28,7 +30,7 @@ thin frozen dataclass wrappers that share one small protocol (:class:`Camera`):
 Both keep the image unmirrored: an outward CCW mesh shows its visible faces CCW in (x, y)
 (tested on trimesh's icosphere).
 
-Batches: a camera of batch N and points of batch B give a batch of max(N, B) when N == B or
+Batches: a camera of batch C and points of batch B give a batch of max(B, C) when B == C or
 one of them is 1 (a single camera broadcasts over a batch of meshes; one mesh is seen by a
 batch of cameras). Points and camera must share dtype and device (``TypeError`` / ``ValueError``
 naming both otherwise).
