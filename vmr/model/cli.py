@@ -1,0 +1,93 @@
+"""Command-line entry points of the reconstruction model: ``vmr train``, ``vmr predict``, ``vmr evaluate``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+
+def _uv_size(text: str) -> tuple[int, int]:
+    parts = [p for p in text.lower().replace("x", ",").split(",") if p]
+    try:
+        h, w = (int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected H,W (multiples of 32), got {text!r}") from None
+    return h, w
+
+
+_uv_size.__name__ = "uv size"
+
+# TrainConfig fields settable from the command line (flag name = field name with dashes)
+_TRAIN_FLAGS = {
+    "renderer": (str, "renderer backend (auto: the fastest available for the device)"),
+    "device": (str, "cpu or cuda"),
+    "seed": (int, "random seed (data order, flips, initialisation)"),
+    "batch_size": (int, "global batch size"),
+    "lr": (float, "Adam learning rate"),
+    "encoder": (str, "resnet18 | resnet50"),
+    "norm": (str, "group (ACMR-vid) | batch (ACMR)"),
+    "uv_size": (_uv_size, "texture-flow size H,W (multiples of 32)"),
+    "texels_per_side": (int, "R: texels per face side of the rendered texture"),
+    "num_bases": (int, "N_b shape bases from K-means after stage 1"),
+    "stage1_steps": (int, "stage-1 steps"),
+    "stage2_steps": (int, "stage-2 steps (warm-up included)"),
+    "save_every": (int, "checkpoint every N steps"),
+    "val_every": (int, "validate every N steps"),
+    "val_images": (int, "validation images"),
+    "limit_images": (int, "use at most N training images"),
+}
+
+
+def add_train_arguments(sp: argparse.ArgumentParser) -> None:
+    from .train import TrainConfig
+
+    defaults = TrainConfig()
+    sp.add_argument("--data", required=True, help="training collection folder (vmr data collection)")
+    sp.add_argument("--out", required=True, help="output folder (checkpoints, logs, model files)")
+    sp.add_argument("--config", default=None, help="JSON file of TrainConfig fields; flags override it")
+    sp.add_argument("--stages", default="stage1,stage2", help="stages to run, comma-separated")
+    sp.add_argument("--resume", action="store_true", help="continue from OUT's checkpoints")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    for name, (kind, text) in _TRAIN_FLAGS.items():
+        sp.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None,
+                        help=f"{text} (default {getattr(defaults, name)!r})")  # fmt: skip
+
+
+def train_config_from_args(args):
+    from .train import TrainConfig
+
+    base = {}
+    if args.config:
+        path = Path(args.config)
+        if not path.is_file():
+            raise FileNotFoundError(f"--config {args.config!r}: no such file")
+        try:
+            base = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--config {args.config!r}: not valid JSON ({exc})") from None
+    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **base, "data": args.data})
+    overrides = {name: getattr(args, name) for name in _TRAIN_FLAGS if getattr(args, name) is not None}
+    if "renderer" in overrides:
+        overrides["objective"] = dataclasses.replace(cfg.objective, renderer=overrides["renderer"])
+    return dataclasses.replace(cfg, **overrides)
+
+
+def cmd_train(args) -> int:
+    from .train import train
+
+    cfg = train_config_from_args(args)
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    summary = train(cfg, args.out, stages=stages, resume=args.resume, progress=not args.quiet)
+    print(json.dumps(summary["stages"], indent=2))
+    print(f"outputs in {args.out}: " + ", ".join(sorted(p.name for p in Path(args.out).iterdir())))
+    return 0
+
+
+def add_model_commands(sub) -> None:
+    """Register ``train`` on the ``vmr`` command's subparsers."""
+    sp = sub.add_parser("train", help="train the category reconstruction model (stage 1 -> bases -> stage 2)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)  # fmt: skip
+    add_train_arguments(sp)
+    sp.set_defaults(func=cmd_train)

@@ -1,0 +1,535 @@
+"""``vmr train``: the single-view training chain of ACMR (stage 1 -> shape bases -> stage 2).
+
+Stage 1 (the paper's CMR column): one learned symmetric template, symmetric dV with an L2
+penalty; mask, texture, flow-DT, Laplacian and keypoint losses, plus CMR's camera loss against the
+SfM cameras during a warm-up. Keypoints are the template vertices nearest the SfM keypoints.
+Bases: the stage-1 network reconstructs the training images and K-means groups the meshes into
+N_b bases. Stage 2 (ACMR): the stage-1 weights (but the basis and deformation heads, whose shapes
+change), the bases frozen; a warm-up without dV and ARAP with the camera loss on, then the
+canonical keypoint map is computed and everything trains (asymmetric dV, ARAP, keypoints from the
+map, recomputed every epoch on at most ``keypoint_map_images`` images).
+
+Camera supervision comes only from the collection's 2-D keypoints (orthographic SfM and keypoint
+reprojection): the reader is opened with ``ground_truth=False``, so the renderer's cameras and
+meshes never reach a loss.
+
+Every run is a pure function of its config: the batch of step s is drawn by a generator seeded by
+(seed, stage, s), so a run resumed from a checkpoint ends where the uninterrupted run ends (bit for
+bit on a backend that is deterministic on the device). Checkpoints are written atomically every
+``save_every`` steps, at the end of each phase and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vmr.checkpoint import atomic_torch_save, load_checkpoint
+
+from .images import ImageSet, load_images
+from .losses import LossWeights, combine_losses
+from .model import CategoryModel, build_model
+from .network import ModelConfig, StageFlags
+from .objective import Objective, ObjectiveConfig
+from .template import icosphere_template
+from .validation import evaluate_images
+
+STAGES = ("stage1", "stage2")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (saved in every checkpoint; a resume checks it).
+
+    Sizes: ``stage1_steps``; ``stage2_steps`` split warm-up : full by ``stage2_warmup`` (the
+    paper's 1 : 1); ``stage1_camera_warmup`` the fraction of stage 1 with the camera loss.
+    ``batch_size`` is the global batch (split over processes under torchrun).
+    """
+
+    data: str = ""
+    renderer: str = "auto"
+    device: str = "cpu"
+    seed: int = 0
+    batch_size: int = 16
+    lr: float = 1e-4
+    encoder: str = "resnet18"
+    norm: str = "group"
+    uv_size: tuple[int, int] = (64, 128)
+    texels_per_side: int = 4
+    template_subdivisions: int = 3
+    num_bases: int = 8
+    stage1_steps: int = 2000
+    stage2_steps: int = 2000
+    stage2_warmup: float = 0.5
+    stage1_camera_warmup: float = 0.2
+    flip_prob: float = 0.5
+    stage1_weights: LossWeights = field(default_factory=lambda: LossWeights(arap=0.0))
+    stage2_weights: LossWeights = field(default_factory=lambda: LossWeights(deform=0.0))
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    keypoint_map_images: int = 1000
+    save_every: int = 200
+    val_every: int = 500
+    val_images: int = 256
+    limit_images: int | None = None
+
+    def __post_init__(self):
+        for name in ("batch_size", "save_every", "val_every", "val_images", "texels_per_side", "num_bases",
+                     "keypoint_map_images"):  # fmt: skip
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"TrainConfig.{name}={v!r}: expected a positive integer")
+        for name in ("stage1_steps", "stage2_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"TrainConfig.{name}={v!r}: expected an integer >= 0")
+        for name in ("stage2_warmup", "stage1_camera_warmup", "flip_prob"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"TrainConfig.{name}={v!r}: expected a number in [0, 1]")
+        if not self.lr > 0:
+            raise ValueError(f"TrainConfig.lr={self.lr!r}: expected > 0")
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @staticmethod
+    def from_dict(d: dict) -> TrainConfig:
+        d = dict(d)
+        d["uv_size"] = tuple(d.get("uv_size", (64, 128)))
+        for key in ("stage1_weights", "stage2_weights"):
+            if key in d and isinstance(d[key], dict):
+                d[key] = LossWeights(**d[key])
+        if isinstance(d.get("objective"), dict):
+            d["objective"] = ObjectiveConfig(**d["objective"])
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"training config: unknown fields {unknown}; known: {sorted(known)}")
+        return TrainConfig(**d)
+
+
+# ------------------------------------------------------------------------------ batches
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0])
+
+
+class BatchPlan:
+    """Which images (and flips) step s of a stage uses: a function of (seed, stage, s) only.
+
+    Images are visited in a fresh random order each epoch; ``indices(s)`` takes positions
+    [s B, (s + 1) B) of the concatenated epoch orders.
+    """
+
+    def __init__(self, n: int, batch_size: int, seed: int, stage: int, flip_prob: float):
+        self.n, self.b, self.seed, self.stage, self.flip_prob = n, batch_size, seed, stage, flip_prob
+        self._perms: dict[int, torch.Tensor] = {}
+
+    def _perm(self, epoch: int) -> torch.Tensor:
+        if epoch not in self._perms:
+            if len(self._perms) > 4:
+                self._perms.clear()
+            g = torch.Generator().manual_seed(_seed(self.seed, self.stage, 1, epoch))
+            self._perms[epoch] = torch.randperm(self.n, generator=g)
+        return self._perms[epoch]
+
+    def indices(self, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+        pos = torch.arange(step * self.b, (step + 1) * self.b)
+        idx = torch.stack([self._perm(int(p) // self.n)[int(p) % self.n] for p in pos])
+        g = torch.Generator().manual_seed(_seed(self.seed, self.stage, 2, step))
+        flip = torch.rand(self.b, generator=g) < self.flip_prob
+        return idx, flip
+
+    def epoch_of(self, step: int) -> int:
+        return (step * self.b) // self.n
+
+
+# ------------------------------------------------------------------------------ SfM start
+
+
+def sfm_start(images: ImageSet, template, progress: bool = True) -> dict:
+    """Cameras and 3-D keypoints of the training images by orthographic SfM; the template on their hull.
+
+    Returns {"cameras": (N, 7) (scale, tx, ty, quaternion), "keypoints3d": (K, 3), "valid": (N,) bool,
+    "vertices": (V, 3) the template placed on the keypoints' hull, "keypoint_vertices": (K,) the
+    template vertex nearest each keypoint, "residual": RMS reprojection error (NDC)}.
+    """
+    from .sfm import structure_from_motion, template_on_hull
+
+    if not images.keypoint_names:
+        raise ValueError(f"category {images.category!r} has no keypoints: the keypoint-supervised chain needs them")
+    kp = images.keypoints
+    visible = (kp[..., 2] > 0.5) & images.has_keypoints[:, None]
+    t0 = time.time()
+    result = structure_from_motion(kp[..., :2].double(), visible, images.keypoint_names, images.category,
+                                   flip_permutation=images.flip)  # fmt: skip
+    cams = result.camera.to_vector().float()
+    verts = template_on_hull(template.vertices.double(), result.keypoints.double()).float()
+    nearest = torch.cdist(result.keypoints.float(), verts).argmin(dim=1)
+    if progress:
+        print(f"SfM: {len(kp)} images, {int(result.valid.sum())} valid, residual {result.residual:.4f} NDC, "
+              f"{time.time() - t0:.1f} s")  # fmt: skip
+    return {"cameras": cams, "keypoints3d": result.keypoints.float(), "valid": result.valid,
+            "vertices": verts, "keypoint_vertices": nearest, "residual": float(result.residual)}  # fmt: skip
+
+
+def camera_targets(cameras: torch.Tensor, index: torch.Tensor, flip: torch.Tensor) -> torch.Tensor:
+    """(B, 7) SfM cameras of a batch; a mirrored image gets the mirrored camera."""
+    from renderers.cameras import WeakPerspectiveCamera
+
+    cam = cameras[index]
+    mirrored = WeakPerspectiveCamera.from_vector(cam).mirror().to_vector()
+    return torch.where(flip[:, None], mirrored, cam)
+
+
+# ------------------------------------------------------------------------------ stages
+
+
+@dataclass(frozen=True)
+class Phase:
+    """A run of steps with one set of trained parts and loss weights."""
+
+    name: str
+    start: int
+    end: int
+    flags: StageFlags
+    weights: LossWeights
+    keypoints: str  # "vertices" | "map"
+
+
+def stage_phases(cfg: TrainConfig, stage: str) -> list[Phase]:
+    if stage == "stage1":
+        n = cfg.stage1_steps
+        w = int(round(n * cfg.stage1_camera_warmup))
+        main = dataclasses.replace(cfg.stage1_weights, camera=0.0)
+        return [p for p in (Phase("warmup", 0, w, StageFlags(), cfg.stage1_weights, "vertices"),
+                            Phase("main", w, n, StageFlags(), main, "vertices")) if p.end > p.start]  # fmt: skip
+    n = cfg.stage2_steps
+    w = int(round(n * cfg.stage2_warmup))
+    warm = dataclasses.replace(cfg.stage2_weights, arap=0.0)
+    full = dataclasses.replace(cfg.stage2_weights, camera=0.0)
+    return [p for p in (Phase("warmup", 0, w, StageFlags(use_deform=False), warm, "vertices"),
+                        Phase("full", w, n, StageFlags(), full, "map")) if p.end > p.start]  # fmt: skip
+
+
+def new_stage1_model(cfg: TrainConfig, start: dict) -> CategoryModel:
+    template = icosphere_template(cfg.template_subdivisions)
+    template = dataclasses.replace(template, vertices=start["vertices"].float())
+    scale = float(start["cameras"][:, 0].median())
+    mcfg = ModelConfig(encoder=cfg.encoder, norm=cfg.norm, num_bases=1, num_vertices=template.num_vertices,
+                       uv_size=tuple(cfg.uv_size), symmetric_dv=True, init_scale=scale)  # fmt: skip
+    torch.manual_seed(_seed(cfg.seed, 0, 0))
+    model = CategoryModel(mcfg, template, cfg.texels_per_side)
+    model.set_keypoint_vertices(start["keypoint_vertices"])
+    return model
+
+
+def new_stage2_model(cfg: TrainConfig, stage1: CategoryModel, bases: torch.Tensor) -> CategoryModel:
+    from .template import Template
+
+    mcfg = dataclasses.replace(stage1.config, num_bases=int(bases.shape[0]), symmetric_dv=False)
+    template = Template(stage1.template_vertices.cpu(), stage1.faces.cpu(), stage1.current_symmetry())
+    torch.manual_seed(_seed(cfg.seed, 1, 0))
+    model = CategoryModel(mcfg, template, stage1.texels_per_side, bases=bases.cpu())
+    own = model.net.state_dict()
+    carried = {k: v for k, v in stage1.net.state_dict().items()
+               if not k.startswith(("basis.", "deform.")) and k in own and own[k].shape == v.shape}  # fmt: skip
+    model.net.load_state_dict(carried, strict=False)
+    model.set_keypoint_vertices(stage1.keypoint_vertices.cpu())
+    return model
+
+
+@torch.no_grad()
+def reconstruct_all(model: CategoryModel, images: ImageSet, device, batch_size: int = 64) -> torch.Tensor:
+    """(N, V, 3) shapes the model predicts for every image (eval mode, no flips)."""
+    was = model.training
+    model.eval()
+    out = []
+    for s in range(0, len(images), batch_size):
+        idx = torch.arange(s, min(s + batch_size, len(images)))
+        out.append(model(images.batch(idx, device=device)["image"]).verts.cpu())
+    model.train(was)
+    return torch.cat(out)
+
+
+def kmeans_bases(shapes: torch.Tensor, k: int, seed: int) -> torch.Tensor:
+    """(N, V, 3) shapes -> (k', V, 3) K-means centres (k' <= k: empty clusters dropped), seeded."""
+    from scipy.cluster.vq import kmeans2
+
+    n, v, _ = shapes.shape
+    k = min(k, n)
+    data = shapes.reshape(n, -1).double().numpy()
+    centres, labels = kmeans2(data, k, minit="++", seed=int(seed))
+    used = np.unique(labels)
+    return torch.as_tensor(centres[used], dtype=torch.float32).reshape(len(used), v, 3)
+
+
+@torch.no_grad()
+def update_keypoint_map(model: CategoryModel, objective: Objective, images: ImageSet, device, limit: int,
+                        seed: int, batch_size: int = 32) -> None:  # fmt: skip
+    """Recompute the canonical keypoint map on at most ``limit`` training images; set it on ``model``.
+
+    Each image votes, for each visible annotated keypoint, for the texels whose predicted flow lands
+    near that keypoint and that the z-buffer sees (:meth:`Objective.texel_visibility`).
+    """
+    from .keypoint_map import KeypointMap
+
+    was = model.training
+    model.eval()
+    g = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(images), generator=g)[: min(limit, len(images))]
+    kmap = KeypointMap(len(images.keypoint_names), model.faces.shape[0], model.table.shape[1], images.size,
+                       device=device)  # fmt: skip
+    for s in range(0, len(order), batch_size):
+        batch = images.batch(order[s:s + batch_size], device=device)
+        rec = model(batch["image"])
+        visible = objective.texel_visibility(model, rec)
+        kp = batch["keypoints"] * batch["has_keypoints"][:, None, None]
+        kmap.accumulate(rec.texels, visible, kp)
+    faces, bary = kmap.finalize()
+    model.set_keypoint_map(faces, bary)
+    model.train(was)
+
+
+# ------------------------------------------------------------------------------ the loop
+
+
+class Logger:
+    """CSV (``log.csv``), TensorBoard scalars (``tensorboard/``) when the package is installed."""
+
+    def __init__(self, out: Path, enabled: bool = True):
+        self.path = out / "log.csv"
+        self.enabled = enabled
+        self.tb = None
+        if enabled:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # TensorBoard is optional: the CSV has every scalar
+                self.tb = None
+            else:
+                self.tb = SummaryWriter(str(out / "tensorboard"))
+
+    def log(self, stage: str, step: int, values: dict) -> None:
+        if not self.enabled:
+            return
+        row = {"stage": stage, "step": step, **{k: f"{v:.6g}" for k, v in values.items()}}
+        new = not self.path.exists()
+        with open(self.path, "a", newline="") as fh:
+            w = csv.writer(fh)
+            if new:
+                w.writerow(["stage", "step", "key", "value"])
+            for k, v in row.items():
+                if k not in ("stage", "step"):
+                    w.writerow([stage, step, k, v])
+        if self.tb is not None:
+            for k, v in values.items():
+                self.tb.add_scalar(f"{stage}/{k}", v, step)
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+@dataclass
+class Context:
+    cfg: TrainConfig
+    out: Path
+    device: torch.device
+    train: ImageSet
+    val: ImageSet
+    start: dict
+    progress: bool = True
+    rank: int = 0
+    world: int = 1
+    logger: Logger | None = None
+
+
+def _checkpoint(ctx: Context, stage: str, step: int, model: CategoryModel, optimizer, extra: dict) -> Path:
+    path = ctx.out / f"{stage}.ckpt.pt"
+    if ctx.rank == 0:
+        atomic_torch_save({
+            "version": 1, "config": ctx.cfg.to_dict(), "stage": stage, "step": step,
+            "model_description": model.describe(), "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(), "start": ctx.start, **extra,
+        }, path)  # fmt: skip
+    return path
+
+
+def _optimizer(cfg: TrainConfig, model: CategoryModel):
+    return torch.optim.Adam([p for p in model.parameters()], lr=cfg.lr)
+
+
+def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | None = None) -> CategoryModel:
+    """Train ``model`` through the phases of ``stage``; resumes from ``resume`` (a checkpoint dict)."""
+
+    cfg, device = ctx.cfg, ctx.device
+    model.to(device)
+    objective = Objective(cfg.objective, model, ctx.train.size, device)
+    optimizer = _optimizer(cfg, model)
+    step = 0
+    if resume is not None:
+        optimizer.load_state_dict(resume["optimizer"])
+        step = int(resume["step"])
+    phases = stage_phases(cfg, stage)
+    total = phases[-1].end if phases else 0
+    plan = BatchPlan(len(ctx.train), cfg.batch_size, cfg.seed, STAGES.index(stage), cfg.flip_prob)
+    if ctx.rank == 0 and ctx.progress:
+        print(f"{stage}: {total} steps on {len(ctx.train)} images, renderer {objective.renderer_name}, "
+              f"device {device}, batch {cfg.batch_size}")  # fmt: skip
+    bar = tqdm(total=total, initial=step, desc=stage, disable=not ctx.progress or ctx.rank != 0, dynamic_ncols=True)
+    last_map_epoch = None if resume is None else resume.get("keypoint_map_epoch")
+    try:
+        for phase in phases:
+            if step >= phase.end:
+                continue
+            model.net.set_stage(phase.flags)
+            net = model
+            if ctx.world > 1:
+                net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+            model.train()
+            while step < phase.end:
+                epoch = plan.epoch_of(step)
+                if phase.keypoints == "map" and last_map_epoch != epoch:
+                    update_keypoint_map(model, objective, ctx.train, device, cfg.keypoint_map_images,
+                                        seed=_seed(cfg.seed, 3, epoch))  # fmt: skip
+                    last_map_epoch = epoch
+                idx, flip = plan.indices(step)
+                if ctx.world > 1:
+                    share = cfg.batch_size // ctx.world
+                    idx, flip = idx[ctx.rank * share:(ctx.rank + 1) * share], flip[ctx.rank * share:(ctx.rank + 1) * share]
+                batch = ctx.train.batch(idx, flip, device)
+                target = None
+                if phase.weights.camera > 0:
+                    target = camera_targets(ctx.start["cameras"].to(device), batch["index"], batch["flip"])
+                rec = net(batch["image"])
+                terms, extras = objective.terms(model, rec, batch, phase.weights, target)
+                loss, logged = combine_losses(terms, phase.weights)
+                if not math.isfinite(logged["total"]):
+                    raise FloatingPointError(f"{stage} step {step}: loss is {logged['total']} ({logged})")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                step += 1
+                bar.update(1)
+                bar.set_postfix({k: f"{v:.3g}" for k, v in logged.items()}, refresh=False)
+                if ctx.logger is not None and (step % 10 == 0 or step == phase.end):
+                    ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0})
+                if step % cfg.val_every == 0 or step == total:
+                    metrics = evaluate_images(model, objective, ctx.val, device, limit=cfg.val_images)
+                    if ctx.logger is not None:
+                        ctx.logger.log(stage, step, {f"val_{k}": v for k, v in metrics.items()})
+                    if ctx.rank == 0 and ctx.progress:
+                        tqdm.write(f"{stage} step {step}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
+                if step % cfg.save_every == 0 or step == phase.end:
+                    _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
+    except KeyboardInterrupt:
+        path = _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
+        bar.close()
+        raise TrainingInterrupted(path) from None
+    bar.close()
+    return model
+
+
+class TrainingInterrupted(Exception):
+    """Ctrl-C during training: the checkpoint at ``path`` was written; ``--resume`` continues it."""
+
+    def __init__(self, path: Path):
+        super().__init__(f"interrupted; checkpoint saved to {path}; continue with --resume")
+        self.path = path
+
+
+# ------------------------------------------------------------------------------ the chain
+
+
+def _resume_state(ctx: Context, stage: str) -> dict | None:
+    path = ctx.out / f"{stage}.ckpt.pt"
+    if not path.exists():
+        return None
+    state = load_checkpoint(path, map_location="cpu")
+    stored = TrainConfig.from_dict(state["config"])
+    differing = [f.name for f in dataclasses.fields(TrainConfig)
+                 if f.name not in ("stage1_steps", "stage2_steps", "save_every", "val_every", "device", "renderer")
+                 and getattr(stored, f.name) != getattr(ctx.cfg, f.name)]  # fmt: skip
+    if differing:
+        detail = "; ".join(f"{k}: checkpoint {getattr(stored, k)!r}, now {getattr(ctx.cfg, k)!r}" for k in differing)
+        raise ValueError(f"{path} was written with other settings ({detail}); use another --out or the same settings")
+    return state
+
+
+def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: bool = True,
+          rank: int = 0, world: int = 1) -> dict:  # fmt: skip
+    """Run ``stages`` of the chain into ``out``; returns a summary (also ``out/summary.json``).
+
+    Writes ``out/{stage}.ckpt.pt`` (full checkpoints), ``out/{stage}.model.pt`` (weights for
+    :func:`vmr.model.io.load_model`), ``out/log.csv``, ``out/tensorboard/``, ``out/summary.json``.
+    """
+    from .io import save_model
+
+    out = Path(out)
+    if not cfg.data:
+        raise ValueError("TrainConfig.data: the training collection's folder is required (--data)")
+    if not Path(cfg.data).is_dir():
+        raise FileNotFoundError(f"--data {cfg.data!r}: no such collection folder")
+    for s in stages:
+        if s not in STAGES:
+            raise ValueError(f"stage {s!r}: expected one of {STAGES}")
+    device = torch.device(cfg.device)
+    t0 = time.time()
+    train_set = load_images(cfg.data, "train", cfg.limit_images, progress)
+    val_set = load_images(cfg.data, "val", cfg.val_images, progress)
+    out.mkdir(parents=True, exist_ok=True)
+    if rank == 0:
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    template = icosphere_template(cfg.template_subdivisions)
+    states = {s: _resume_state(Context(cfg, out, device, train_set, val_set, {}), s) if resume else None
+              for s in STAGES}  # fmt: skip
+    existing = next((st for st in states.values() if st is not None), None)
+    start = existing["start"] if existing is not None else sfm_start(train_set, template, progress and rank == 0)
+    ctx = Context(cfg, out, device, train_set, val_set, start, progress, rank, world, Logger(out, rank == 0))
+    summary = {"config": cfg.to_dict(), "sfm_residual": start["residual"], "stages": {}}
+    model = None
+    try:
+        if "stage1" in stages:
+            st = states["stage1"]
+            if st is not None:
+                model = build_model(st["model_description"], st["model"])
+            else:
+                model = new_stage1_model(cfg, start)
+            model = run_stage(ctx, "stage1", model, st)
+            if rank == 0:
+                save_model(out / "stage1.model.pt", model, {"stage": "stage1", "steps": cfg.stage1_steps})
+            summary["stages"]["stage1"] = evaluate_images(model, Objective(cfg.objective, model, train_set.size,
+                                                                           device), val_set, device)  # fmt: skip
+        if "stage2" in stages:
+            st = states["stage2"]
+            if st is not None:
+                model = build_model(st["model_description"], st["model"])
+            else:
+                if model is None:
+                    from .io import load_model
+
+                    model = load_model(out / "stage1.model.pt", device)
+                shapes = reconstruct_all(model.to(device), train_set, device)
+                bases = kmeans_bases(shapes, cfg.num_bases, _seed(cfg.seed, 4))
+                model = new_stage2_model(cfg, model.cpu(), bases)
+            model = run_stage(ctx, "stage2", model, st)
+            if rank == 0:
+                save_model(out / "stage2.model.pt", model, {"stage": "stage2", "steps": cfg.stage2_steps})
+            summary["stages"]["stage2"] = evaluate_images(model, Objective(cfg.objective, model, train_set.size,
+                                                                           device), val_set, device)  # fmt: skip
+    finally:
+        ctx.logger.close()
+    summary["seconds"] = time.time() - t0
+    if rank == 0:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
