@@ -230,13 +230,14 @@ def best_rotations(s: torch.Tensor) -> torch.Tensor:
     m = s.reshape(-1, 3, 3)
     # R is invariant to positive scaling of S: unit Frobenius norm keeps S^T S's squares in range
     m = m / m.flatten(1).abs().amax(1).clamp(min=torch.finfo(m.dtype).tiny)[:, None, None]
-    values, vectors = _symmetric_eigen3(m.transpose(1, 2) @ m)
+    # batched 3x3 products as broadcast sums: bmm's per-matrix calls cost more than the arithmetic
+    values, vectors = _symmetric_eigen3((m.unsqueeze(-1) * m.unsqueeze(-2)).sum(1))  # S^T S
     order = values.argsort(dim=1, descending=True)
     vectors = torch.gather(vectors, 2, order.unsqueeze(1).expand(-1, 3, -1))
     w1, w2 = vectors[:, :, 0], vectors[:, :, 1]
     w2 = _unit(w2 - (w2 * w1).sum(-1, keepdim=True) * w1)
-    sw1 = (m @ w1.unsqueeze(-1)).squeeze(-1)
-    sw2 = (m @ w2.unsqueeze(-1)).squeeze(-1)
+    sw1 = (m * w1.unsqueeze(1)).sum(-1)
+    sw2 = (m * w2.unsqueeze(1)).sum(-1)
     scale = sw1.norm(dim=-1, keepdim=True)
     u1 = _unit(sw1)
     u2 = sw2 - (sw2 * u1).sum(-1, keepdim=True) * u1
@@ -278,8 +279,13 @@ def arap_rotations(verts: torch.Tensor, base: torch.Tensor, topology: MeshTopolo
     S_i = sum_j w_ij (Vb_i - Vb_j)(V_i - V_j)^T. No gradient.
     """
     with torch.no_grad():
-        wd, e, eb = _arap_terms(verts, base, topology)
-        outer = wd.unsqueeze(-1).unsqueeze(-1) * eb.unsqueeze(-1) * e.unsqueeze(-2)  # (B, 2E, 3, 3)
+        return _rotations(*_arap_terms(verts, base, topology), topology)
+
+
+def _rotations(wd: torch.Tensor, e: torch.Tensor, eb: torch.Tensor, topology: MeshTopology) -> torch.Tensor:
+    """(B, V, 3, 3) best rotations from the terms of :func:`_arap_terms` (no gradient)."""
+    with torch.no_grad():
+        outer = (wd.unsqueeze(-1) * eb).unsqueeze(-1) * e.detach().unsqueeze(-2)  # (B, 2E, 3, 3)
         s = e.new_zeros(e.shape[0], topology.num_vertices, 3, 3).index_add(1, topology.src, outer)
         return best_rotations(s)
 
@@ -307,12 +313,12 @@ def arap_energy(
     """
     if norm not in ARAP_NORMS:
         raise ValueError(f"norm: expected one of {ARAP_NORMS}, got {norm!r}")
-    r = arap_rotations(verts, base, topology) if rotations is None else rotations.detach().to(verts.dtype)
+    wd, e, eb = _arap_terms(verts, base, topology)
+    r = _rotations(wd, e, eb, topology) if rotations is None else rotations.detach().to(verts.dtype)
     if r.shape != (verts.shape[0], topology.num_vertices, 3, 3):
         raise ValueError(f"rotations: expected shape ({verts.shape[0]}, {topology.num_vertices}, 3, 3), "
                          f"got {tuple(r.shape)}")  # fmt: skip
-    wd, e, eb = _arap_terms(verts, base, topology)
-    residual = e - (r[:, topology.src] @ eb.unsqueeze(-1)).squeeze(-1)
+    residual = e - (r[:, topology.src] * eb.unsqueeze(-2)).sum(-1)  # e_ij - R_i eb_ij
     sq = residual.square().sum(-1)  # (B, 2E)
     per_edge = sq if norm == "squared" else torch.sqrt(sq + _L2_EPS)
     return (wd * per_edge).sum(1).mean()

@@ -147,6 +147,8 @@ def test_fit_icosphere_to_a_non_star_shaped_mesh():
     v, f = _overhang()
     fitted = T.fit_icosphere_to(v, f, subdivisions=3)
     assert (fitted.num_vertices, fitted.num_faces) == (642, 1280)
+    again = T.fit_icosphere_to(trimesh.Trimesh(v, f, process=False))  # a mesh object works too
+    torch.testing.assert_close(again.vertices, fitted.vertices)
     assert fitted.symmetry is not None
     T.check_star_shaped(fitted.vertices, fitted.faces, centre=np.zeros(3))
     # rebuild the fit: icosphere directions from the mesh's centroid (x = 0), farthest hit of each ray

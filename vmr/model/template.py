@@ -285,14 +285,24 @@ def icosphere_template(subdivisions: int = 3, radius: float = 1.0) -> Template:
     return Template(torch.as_tensor(_symmetrised(v, sym), dtype=torch.float32), torch.as_tensor(f), sym)
 
 
-def fit_icosphere_to(vertices, faces, subdivisions: int = 3, symmetric: bool = True) -> Template:
+def fit_icosphere_to(mesh, faces=None, subdivisions: int = 3, symmetric: bool = True) -> Template:
     """An icosphere whose vertices are moved along their rays from the mesh's surface centroid onto
     the mesh, at the farthest hit (so the result wraps the outside of a non-star-shaped mesh).
 
-    ValueError if some ray misses the mesh (the centroid outside it, or holes). With ``symmetric``
-    the rays of mirrored vertices are mirrored, so a symmetric mesh gives a symmetric template.
+    Args:
+        mesh: anything with ``vertices`` and ``faces`` (a trimesh.Trimesh, a :class:`Template`), or
+            vertices (V, 3) with ``faces`` (F, 3) given.
+        subdivisions: the icosphere's level (3: 642 vertices).
+        symmetric: centroid x set to 0, result mirror-symmetric (rays of mirrored vertices are mirrored).
+
+    ValueError if some ray misses the mesh (the centroid outside it, or holes).
     """
-    v, f = _as_numpy_mesh(vertices, faces)
+    if faces is None:
+        if not (hasattr(mesh, "vertices") and hasattr(mesh, "faces")):
+            raise TypeError(f"mesh: expected an object with vertices and faces, or vertices with faces=, got "
+                            f"{type(mesh).__name__}")  # fmt: skip
+        mesh, faces = mesh.vertices, mesh.faces
+    v, f = _as_numpy_mesh(mesh, faces)
     centre = surface_centroid(v, f)
     if symmetric:
         centre[0] = 0.0
