@@ -129,7 +129,7 @@ def cotangent_weights(verts: torch.Tensor, topology: MeshTopology) -> torch.Tens
     return out.index_add(-1, topology.face_edges.reshape(-1), 0.5 * cot.flatten(-2))
 
 
-def cotangent_laplacian(verts: torch.Tensor, topology: MeshTopology, weights: torch.Tensor) -> torch.Tensor:
+def weighted_laplacian(verts: torch.Tensor, topology: MeshTopology, weights: torch.Tensor) -> torch.Tensor:
     """Normalised weighted Laplacian: verts (B, V, 3), weights (E,) or (B, E) -> (B, V, 3).
 
     Concretely, ``out[b, i] = V_i - sum_j w_ij V_j / sum_j w_ij`` over the neighbours j of i
@@ -157,7 +157,7 @@ def laplacian_energy(
         verts: (B, V, 3) the shapes.
         topology: their :class:`MeshTopology`.
         mode: "uniform" (L = I - A / deg, :func:`uniform_laplacian`) or "cotangent"
-            (:func:`cotangent_laplacian`, weights of ``base`` clamped at 0, constants).
+            (:func:`weighted_laplacian`, weights of ``base`` clamped at 0, constants).
         base: (V, 3) or (B, V, 3) the shape the cotangent weights come from (no gradient);
             default ``verts`` itself, detached.
 
@@ -174,7 +174,7 @@ def laplacian_energy(
     else:
         ref = verts if base is None else base
         _check_verts(ref, topology, "base")
-        lap = cotangent_laplacian(verts, topology, cotangent_weights(ref.detach(), topology).clamp(min=0))
+        lap = weighted_laplacian(verts, topology, cotangent_weights(ref.detach(), topology).clamp(min=0))
     return lap.square().sum(dim=(1, 2)).mean()
 
 

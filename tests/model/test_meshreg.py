@@ -118,7 +118,7 @@ def test_laplacians_vanish_inside_a_plane_grid():
     jittered = v + torch.cat((torch.rand(len(v), 2, dtype=torch.float64, generator=g) * 0.3 - 0.15,
                               torch.zeros(len(v), 1, dtype=torch.float64)), 1)  # fmt: skip
     q = _to_plane(jittered, 1)[None]
-    cot = M.cotangent_laplacian(q, topo, M.cotangent_weights(q[0], topo))[0]
+    cot = M.weighted_laplacian(q, topo, M.cotangent_weights(q[0], topo))[0]
     assert float(cot[interior].abs().max()) < 1e-12
     assert float(M.uniform_laplacian(q, topo.edges)[0][interior].norm(dim=1).max()) > 1e-2  # the uniform one is not
 

@@ -30,9 +30,10 @@ import torch.nn.functional as F
 
 from renderers.textures import texel_barycentrics
 
-# Below this |X| sin(theta) / |X| a vertex counts as a pole (u undefined there); far below the
-# angular size of any template face (an icosphere level 7 edge is ~5e-3 rad).
-_POLE_EPS = 1e-6
+# A unit direction within this distance of the y axis is a pole (u undefined there), within this
+# distance of the half-plane x = 0, z < 0 on the seam: far below the angular size of any template
+# face (an icosphere level 7 edge is ~5e-3 rad), far above float32 rounding of a snapped x = 0.
+_AXIS_EPS = 1e-6
 # grid_sample settings of every sampling in the model (see the package docstring).
 _GRID = dict(mode="bilinear", padding_mode="border", align_corners=False)
 
@@ -200,9 +201,9 @@ def export_uvs(template_vertices, faces) -> ExportedUVs:
         raise ValueError(f"faces: expected shape (F, 3), got {tuple(f.shape)}")
     d = _sphere_vertices(v)
     uv = sphere_to_uv(d)
-    seam = (d[:, 0].abs() <= _POLE_EPS) & (d[:, 2] < 0)
+    seam = (d[:, 0].abs() <= _AXIS_EPS) & (d[:, 2] < 0)
     uv[:, 0] = torch.where(seam, torch.ones_like(uv[:, 0]), uv[:, 0])  # +-1: resolved per face below
-    pole = torch.sqrt(d[:, 0] ** 2 + d[:, 2] ** 2) <= _POLE_EPS
+    pole = torch.sqrt(d[:, 0] ** 2 + d[:, 2] ** 2) <= _AXIS_EPS
 
     u = uv[f, 0]  # (F, 3) per corner
     at_pole = pole[f]
