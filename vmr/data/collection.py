@@ -115,23 +115,31 @@ class CollectionConfig(ViewConfig):
 
 
 def asset_groups() -> dict[str, list[str]]:
-    """Group aliases accepted by ``--assets`` (e.g. "ro_me_birds")."""
+    """Group aliases accepted by ``--assets`` (e.g. "ro_me_birds").
+
+    "procedural_birds" is the procedural bird of each of ``registry.TRAINING_SEEDS`` (1..8):
+    eight identities of one topology; seed 0 (``registry.DEMO_SEED``) is left for ``vmr demo``.
+    """
     from vmr.data import registry as reg
 
     return {
         "ro_me_birds": [f"ro_me/{n}" for n in reg.RO_ME_BIRDS] + ["ro_me/flamingo"],
         "ro_me_quadrupeds": [f"ro_me/{n}" for n in reg.RO_ME_QUADRUPEDS] + ["ro_me/goat", "ro_me/elk"],
         "quaternius": [f"quaternius/{n}" for n in reg.QUATERNIUS],
+        "procedural_birds": [reg.procedural_name("bird", s) for s in reg.TRAINING_SEEDS],
     }
 
 
 def expand_assets(spec) -> list[str]:
-    """"a,b,group" or a list -> asset names, groups expanded, order kept, duplicates dropped."""
+    """"a,b,group" or a list -> asset names, groups and seed ranges ("procedural/bird@1..8")
+    expanded, order kept, duplicates dropped."""
+    from vmr.data.registry import expand_seed_range
+
     items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
     groups = asset_groups()
     out = []
     for s in items:
-        for n in groups.get(s, [s]):
+        for n in groups.get(s) or expand_seed_range(s):
             if n not in out:
                 out.append(n)
     if not out:

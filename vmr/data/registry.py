@@ -11,6 +11,17 @@ folders under the data root, and the rotation into the project frame (+y up, hea
     bunny        stanford_bunny_35947.ply       trimesh            other        +90 deg about y (nose toward -x)
     procedural/  (none: built in code)          procedural         bird         built in the project frame
 
+Procedural seeds: ``procedural/bird@N`` (N a non-negative decimal integer) is the procedural
+bird of seed N, a different identity (proportions, colours, flap amplitude) with the same
+topology, so the ``procedural_bird`` keypoints of ``keypoints.json`` apply to every seed.
+``procedural/bird`` without a suffix is seed 0 (or the ``seed=`` keyword of :func:`load_asset`).
+Seed 0 (:data:`DEMO_SEED`) is reserved for ``vmr demo``, which renders "the embedded procedural
+bird with a seed no training collection used": training collections use
+:data:`TRAINING_SEEDS` (1..8, the ``procedural_birds`` group of
+:func:`vmr.data.collection.asset_groups`) or other seeds >= 1. ``--assets`` also accepts a
+range, ``procedural/bird@1..8`` (both ends included; see :func:`expand_seed_range`). A held-out
+seed is named by its bare name with the suffix (``--hold-out bird@3``).
+
 Raw units are kept (ro_me: ~10-300 units, Quaternius: ~5 units, cow: ~2, bunny: ~0.15);
 call :func:`vmr.data.assets.normalize` for a unit-radius, centred copy.
 
@@ -21,6 +32,8 @@ Data root: :func:`vmr.data.data_root.resolve_data_root` (the ``data_root`` argum
 from __future__ import annotations
 
 from pathlib import Path
+
+import numpy as np
 
 from vmr.data.assets import reorient, rotation_matrix
 from vmr.data.data_root import resolve_data_root  # also importable from here, as before
@@ -49,6 +62,13 @@ RO_ME_OWN = {
 GLB = {"Flamingo": ("bird", "glb_flamingo", "linear"), "Horse": ("quadruped", "glb_horse", "srgb")}
 QUATERNIUS = ("Cow", "Deer", "Fox", "Horse", "Wolf")
 PROCEDURAL = ("bird",)
+
+#: ``procedural/bird@7``: the separator between a procedural asset's name and its seed.
+SEED_SEPARATOR = "@"
+#: The procedural bird seed ``vmr demo`` renders; training collections leave it out.
+DEMO_SEED = 0
+#: The procedural bird seeds of the ``procedural_birds`` training group (distinct identities).
+TRAINING_SEEDS = tuple(range(1, 9))
 
 #: Rotation into the project frame, per family (None = identity). See the module docstring.
 FAMILY_ROTATION = {
@@ -112,8 +132,51 @@ def _catalogue() -> dict[str, dict]:
     return cat
 
 
+def procedural_name(kind: str, seed: int) -> str:
+    """Registry name of a procedural asset of one seed: ("bird", 7) -> "procedural/bird@7",
+    ("bird", 0) -> "procedural/bird" (seed 0 is the unsuffixed name)."""
+    if kind not in PROCEDURAL:
+        raise ValueError(f"kind={kind!r}: expected one of the procedural assets {PROCEDURAL}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r}: expected a non-negative integer")
+    return f"procedural/{kind}" if seed == 0 else f"procedural/{kind}{SEED_SEPARATOR}{int(seed)}"
+
+
+def split_seed(name: str) -> tuple[str, int | None]:
+    """"procedural/bird@7" -> ("procedural/bird", 7); a name without the suffix -> (name, None).
+
+    Raises:
+        ValueError: the suffix is not a non-negative decimal integer (e.g. "bird@x", "bird@-1").
+    """
+    base, sep, tail = str(name).strip().rpartition(SEED_SEPARATOR)
+    if not sep:
+        return str(name).strip(), None
+    if not tail.isdecimal():
+        raise ValueError(f"asset {name!r}: the seed after {SEED_SEPARATOR!r} must be a non-negative integer")
+    return base, int(tail)
+
+
+def expand_seed_range(name: str) -> list[str]:
+    """"procedural/bird@1..3" (or "@1..@3") -> ["procedural/bird@1", "procedural/bird@2",
+    "procedural/bird@3"] (both ends included); a name without a range -> [name].
+
+    Raises:
+        ValueError: malformed or empty range (e.g. "bird@3..1", "bird@1..x").
+    """
+    name = str(name).strip()
+    at = name.find(SEED_SEPARATOR)
+    if at < 0 or ".." not in name[at:]:
+        return [name]
+    lo, _, hi = name[at + 1 :].partition("..")
+    hi = hi.removeprefix(SEED_SEPARATOR)
+    if not (lo.isdecimal() and hi.isdecimal()) or int(lo) > int(hi):
+        raise ValueError(f"asset {name!r}: a seed range is {SEED_SEPARATOR}A..B with integers 0 <= A <= B")
+    return [f"{name[:at]}{SEED_SEPARATOR}{k}" for k in range(int(lo), int(hi) + 1)]
+
+
 def list_assets(data_root: str | Path | None = None, available_only: bool = True) -> list[str]:
-    """Names ``load_asset`` accepts.
+    """Names ``load_asset`` accepts (procedural assets once, without a seed suffix; every
+    ``procedural/bird@N`` is accepted too).
 
     Args:
         data_root: data folder (default as :func:`resolve_data_root`).
@@ -147,28 +210,40 @@ def load_asset(name_or_path: str | Path, data_root: str | Path | None = None, **
 
     Args:
         name_or_path: e.g. "ro_me/flamingo", "glb/Horse", "quaternius/Fox", "quaternius/Fox/Gallop",
-            "cow", "bunny", "procedural/bird"; or a path to a .json / .glb / .obj / .ply file.
+            "cow", "bunny", "procedural/bird", "procedural/bird@7" (seed 7); or a path to a .json / .glb /
+            .obj / .ply file.
         data_root: data folder (default: $VMR_DATA, else ../shared/data next to the repo).
         **kwargs: passed to the loader: ``clip`` (quaternius, default "Walk"), ``animation`` (glb),
-            ``seed`` / ``num_frames`` (procedural).
+            ``seed`` / ``num_frames`` (procedural; ``seed`` may instead be the name's ``@N``).
 
     Returns:
-        AnimatedMesh in raw units; ``meta["asset"]`` is the canonical name.
+        AnimatedMesh in raw units; ``meta["asset"]`` is the canonical name (procedural:
+        :func:`procedural_name` of the seed used).
 
     Raises:
         KeyError: unknown name (the message lists the known ones).
+        ValueError: a seed suffix on a non-procedural asset, a malformed one, or one that
+            contradicts ``seed=``.
         FileNotFoundError: data root or asset file missing (the message says where it looked).
     """
     p = Path(str(name_or_path))
     if p.suffix.lower() in (".json", ".glb", ".gltf", ".obj", ".ply", ".stl", ".off") and p.is_file():
         return _load_path(p, **kwargs)
-    canon, e, clip = _lookup(str(name_or_path))
+    base, seed = split_seed(str(name_or_path))
+    canon, e, clip = _lookup(base)
     if e["loader"] == "procedural":
         from vmr.data import procedural
 
+        if seed is not None:
+            if kwargs.get("seed", seed) != seed:
+                raise ValueError(f"asset {name_or_path!r} names seed {seed} but seed={kwargs['seed']!r} was passed")
+            kwargs["seed"] = seed
         mesh = procedural.procedural_bird(**kwargs)
-        mesh.meta["asset"] = canon
+        mesh.meta["asset"] = procedural_name(e["stem"], mesh.meta["seed"])
         return mesh
+    if seed is not None:
+        raise ValueError(f"asset {name_or_path!r}: a {SEED_SEPARATOR}seed suffix is only for procedural assets "
+                         f"({_builtin()})")
     root = resolve_data_root(data_root, hint=f"Built-in assets that need no files: {_builtin()}")
     path = root / e["path"]
     if not path.is_file():
