@@ -25,8 +25,9 @@ The tie rule of a minimum (the coverage distance of spec step 3):
     minimal ones.
 
 It is what ``min(min(a, b), c)`` gives when each two-way minimum passes its gradient to its first
-argument on a tie (``a <= b``), a valid subgradient; :func:`first_min_index` states it in
-Python. Away from exact ties every rule gives the same gradient.
+argument on a tie (``a <= b``), a valid subgradient (torch's own ``minimum`` / ``amin`` would split
+it). Away from exact ties every rule gives the same gradient; tests/conformance/test_tie_rule.py
+checks the rule on a scene with exact ties.
 
 Mode codes: the integer code of each mode string is its position in the settings' mode tuples
 (``renderers.settings.DIST_MODES`` etc.), for kernels that take modes as int arguments.
@@ -62,14 +63,3 @@ def mode_codes(settings) -> tuple[int, int, int, int, int]:
         int(settings.double_sided),
     )
 
-
-def first_min_index(values) -> int:
-    """The tie rule in plain Python: the index of the first (lowest-index) minimum of ``values``.
-
-    Concretely, ``first_min_index((d01, d12, d20))`` is the edge whose distance gradient a
-    backend keeps; it equals the index that nested first-argument-on-tie minima select."""
-    best = 0
-    for k in range(1, len(values)):
-        if values[k] < values[best]:
-            best = k
-    return best

@@ -31,6 +31,11 @@ class Renderer(Protocol):
         name: the registry name ("torch", "warp", "drjit").
         devices: device types it runs on, e.g. ("cpu", "cuda").
         supports_float64: whether float64 inputs are computed in float64.
+        supports_double_backward: whether the gradient is itself differentiable
+            (``torch.autograd.grad(..., create_graph=True)``: gradient penalties, Hessian-vector
+            products). A backend without it raises ``RuntimeError`` naming itself when asked;
+            it never returns a gradient that silently lacks the second-order terms
+            (tests/conformance/test_double_backward.py checks both).
         deterministic: device types on which repeated calls give bit-identical outputs and
             gradients (no floating-point atomics whose order varies run to run).
     """
@@ -38,6 +43,7 @@ class Renderer(Protocol):
     name: str
     devices: tuple[str, ...]
     supports_float64: bool
+    supports_double_backward: bool
     deterministic: tuple[str, ...]
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:

@@ -204,6 +204,7 @@ def test_get_returns_a_validating_handle():
 def test_handle_forwards_plain_backend_attributes_only():
     class Fake:
         name, devices, supports_float64, deterministic = "fake", ("cpu",), True, ("cpu",)
+        supports_double_backward = False
         version = (1, 2)
 
         def rasterize(self, face_vertices, textures, settings):

@@ -17,10 +17,11 @@ rule by hand:
 
     e = D exp((z~ - m)/gamma);  drgb_c/de = (col_c - rgb_c)/S0  ->  G = sum_c u_c col_c - wv
     g_D = G exp(.) ;  g_z~ = G e / gamma ;  g_col_c = u_c e
-    g_a = ka D (prod) | ka D (1 - D) (sum)  +  g_D D (1 - D)
+    g_a = ka softplus'(a) (prod) | ka D (1 - D) (sum)  +  g_D D (1 - D)
     a = +-d2/sigma (min over three clamped segment distances), z_p = 1 / sum_k w'_k / z_k,
     w' = clip(w, 0, 1) / max(sum, 1e-5), w = cross / clamp(area): torch's clamp/clip gradients
-    (inclusive bounds), minimum routes to the first smallest edge (ties: measure zero).
+    (inclusive bounds), the minimum routes to the lowest-index nearest edge (the tie rule of
+    ``renderers.constants``).
 
 The 9 corner gradients (and 3 texel / 9 corner-colour gradients) of each pair are scatter-added
 into the face arrays; pairs are face-major, so ``ReduceMode.Local`` pre-reduces within packets.
@@ -30,7 +31,7 @@ from __future__ import annotations
 
 import drjit as dr
 
-from ...constants import AREA_EPS, WSUM_EPS
+from ...constants import AREA_EPS, WSUM_EPS, ZINV_EPS
 from . import passes as P
 from . import terms as T
 from .arrays import SCATTER_MODE, Consts, Dims
@@ -134,13 +135,13 @@ def _coverage(x0, y0, x1, y1, x2, y2, px, py, c):
 
 
 def _alpha_pairs(t, fv, gfv, p: PairArrays, ka, settings, c):
-    """Pairs kept for alpha only: g_a = ka D (prod) | ka D (1 - D) (sum) through a = +-d2/sigma."""
+    """Pairs kept for alpha only: g_a = ka softplus'(a) (prod) | ka D (1 - D) (sum) through a = +-d2/sigma."""
     base = p.bf * 9
     (x0, y0, _), (x1, y1, _), (x2, y2, _) = _corners(t, fv, base)
     _, _, _, inside, d2, d2_bwd = _coverage(x0, y0, x1, y1, x2, y2, p.px, p.py, c)
     a = dr.select(inside, d2, -d2) / c.sigma
     dd = 1.0 / (1.0 + dr.exp(-a))
-    g_a = dr.gather(t.Float, ka, p.pixel) * (dd if settings.alpha_mode == "prod" else dd * (1.0 - dd))
+    g_a = dr.gather(t.Float, ka, p.pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd * (1.0 - dd))
     g = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
     for k, off in enumerate((0, 1, 3, 4, 6, 7)):
         P.add(gfv, g[k], base + off, True, SCATTER_MODE)
@@ -161,12 +162,13 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, st, ka, u, wv, settings, c,
     inv_s = 1.0 / wsum
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
     zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
-    zp = 1.0 / (wn[0] / z0 + wn[1] / z1 + wn[2] / z2)
+    inv = wn[0] / z0 + wn[1] / z1 + wn[2] / z2
+    zp = 1.0 / dr.maximum(inv, ZINV_EPS)
     dd = 1.0 / (1.0 + dr.exp(-a))
     dd1 = dd * (1.0 - dd)
 
     # alpha
-    g_a = dr.gather(F, ka, pixel) * (dd if settings.alpha_mode == "prod" else dd1)
+    g_a = dr.gather(F, ka, pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd1)
     # softmax RGB
     zt = (c.far - zp) / c.depth_range
     ex = dr.exp((zt - dr.gather(F, st.shift, pixel)) / c.gamma)
@@ -196,8 +198,8 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, st, ka, u, wv, settings, c,
 
     # coverage: a = +-d2 / sigma
     gx0, gy0, gx1, gy1, gx2, gy2 = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
-    # depth: zp = 1 / sum wn_k / z_k
-    g_inv = -g_zp * zp * zp
+    # depth: zp = 1 / max(sum wn_k / z_k, ZINV_EPS), no gradient through the floor
+    g_inv = dr.select(inv >= ZINV_EPS, -g_zp * zp * zp, 0.0)
     g_wn = [g_inv * zi[k] for k in range(3)]
     gz = [-g_inv * wn[k] * zi[k] * zi[k] for k in range(3)]
     if settings.texture_type == "vertex":

@@ -26,6 +26,7 @@ import torch
 from ... import binning
 from ...checks import texels_per_side
 from ...settings import RasterSettings
+from .._autograd import refuse_double_backward
 from . import arrays as A
 from . import backward as HB
 from . import passes as P
@@ -222,6 +223,7 @@ class _Rasterize(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_rgba):
+        refuse_double_backward("drjit")
         face_vertices, textures = ctx.saved_tensors
         state = ctx.state
         if state.consumed:  # a second backward (retain_graph=True): record the graph again
@@ -246,6 +248,8 @@ class DrJitRenderer:
     name = "drjit"
     devices = ("cpu", "cuda")
     supports_float64 = True
+    # the gradient comes from Dr.Jit (hand-written or its AD), outside torch's graph
+    supports_double_backward = False
     # sums into faces and pixels use atomics (CUDA, and the LLVM backend's threads): the order,
     # and so the last bits of a sum, can vary run to run
     deterministic = ()

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 
-from ...constants import AREA_EPS, WSUM_EPS
+from ...constants import AREA_EPS, SOFTPLUS_LINEAR, WSUM_EPS, ZINV_EPS
 from .arrays import SCATTER_MODE, Consts, Types
 
 
@@ -89,6 +89,8 @@ def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
     area, _, (w0, w1, w2) = barycentrics(x0, y0, x1, y1, x2, y2, px, py)
     inside01 = (w0 >= 0) & (w0 <= 1) & (w1 >= 0) & (w1 <= 1) & (w2 >= 0) & (w2 <= 1)
     mode = settings.dist_mode
+    # dr.minimum passes its gradient to its first argument on a tie: nested as here, that is the
+    # tie rule of ``renderers.constants`` (the lowest-index edge, the lowest-index w)
     if mode == "euclidean":
         d2 = dr.minimum(
             dr.minimum(segment(x0, y0, x1, y1, px, py)[0], segment(x1, y1, x2, y2, px, py)[0]),
@@ -109,9 +111,8 @@ def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
     wsum = dr.maximum(wc0 + wc1 + wc2, WSUM_EPS)
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
-    inv = wn[0] / z0 + wn[1] / z1 + wn[2] / z2
-    zp = 1.0 / dr.select(inv > 0, inv, 1.0)
-    rgb_ok = keep & (inv > 0) & (zp >= c.near) & (zp <= c.far)
+    zp = depth(wn, z0, z1, z2)
+    rgb_ok = keep & (zp >= c.near) & (zp <= c.far)
     if not settings.double_sided:
         rgb_ok = rgb_ok & (area > 0)
     return Terms(a=a, keep=keep, inside01=inside01, zp=zp, wn=wn, rgb_ok=rgb_ok)
@@ -124,9 +125,20 @@ def coverage(t: Types, terms: Terms, settings):
     return dr.select(terms.keep, 1.0 / (1.0 + dr.exp(-terms.a)), 0.0)
 
 
+def depth(wn, z0, z1, z2):
+    """z_p = 1 / max(sum_k w'_k / z_k, ZINV_EPS) (spec step 5; no gradient through the floor)."""
+    return 1.0 / dr.maximum(wn[0] / z0 + wn[1] / z1 + wn[2] / z2, ZINV_EPS)
+
+
 def softplus(a):
-    """log(1 + e^a), stable: max(a, 0) + log(1 + e^-|a|); derivative sigmoid(a)."""
-    return dr.maximum(a, 0.0) + dr.log(1.0 + dr.exp(-dr.abs(a)))
+    """log(1 + e^a) as torch's softplus: a itself above SOFTPLUS_LINEAR, below it the stable
+    max(a, 0) + log(1 + e^-|a|). Its derivative is :func:`softplus_slope`."""
+    return dr.select(a > SOFTPLUS_LINEAR, a, dr.maximum(a, 0.0) + dr.log(1.0 + dr.exp(-dr.abs(a))))
+
+
+def softplus_slope(a, d):
+    """d softplus(a) / da, given d = sigmoid(a): 1 on the linear piece above SOFTPLUS_LINEAR, else d."""
+    return dr.select(a > SOFTPLUS_LINEAR, 1.0, d)
 
 
 def face_colour(t: Types, tex, bf, wn, settings, texels: int, c: Consts):

@@ -11,6 +11,7 @@ class TorchRenderer:
     name = "torch"
     devices = ("cpu", "cuda")
     supports_float64 = True
+    supports_double_backward = True  # plain autograd through terms.py
     # per-pixel sums use index_add_, which is atomic (order varies) on CUDA
     deterministic = ("cpu",)
 

@@ -10,7 +10,8 @@ term:
   the epsilons and the tie rule of the minima are ``renderers.constants``'.
 - ``w0 = cross(v1-p, v2-p)/area``, ``w1 = cross(v2-p, v0-p)/area``, ``w2 = cross(v0-p, v1-p)/area``.
 - d2: min over edges (v0v1, v1v2, v2v0) of the squared distance to the segment,
-  ``t = clamp(dot(p-a, b-a)/|b-a|^2, 0, 1)`` (t = 0 for a zero-length edge).
+  ``t = clamp(dot(p-a, b-a)/|b-a|^2, 0, 1)`` (t = 0 for a zero-length edge); on a tie the
+  lowest-index edge takes the gradient (:func:`first_min`), as the barycentric min's lowest-index w.
 """
 
 from __future__ import annotations
@@ -41,6 +42,12 @@ def _cross(ax, ay, bx, by):
     return ax * by - ay * bx
 
 
+def first_min(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """min(a, b) elementwise whose gradient goes to ``a`` on a tie (``renderers.constants``' tie
+    rule; torch.minimum would split it in halves). Concretely, out = a where a <= b, else b."""
+    return torch.where(a <= b, a, b)
+
+
 def _segment_d2(ax, ay, bx, by, px, py):
     ex, ey = bx - ax, by - ay
     l2 = ex * ex + ey * ey
@@ -68,15 +75,15 @@ def pair_terms(v: torch.Tensor, px: torch.Tensor, py: torch.Tensor, settings: Ra
     inside01 = ((w >= 0) & (w <= 1)).all(dim=-1)
     thr = settings.threshold
     if settings.dist_mode == "euclidean":
-        d2 = torch.minimum(
-            torch.minimum(_segment_d2(x0, y0, x1, y1, px, py), _segment_d2(x1, y1, x2, y2, px, py)),
+        d2 = first_min(
+            first_min(_segment_d2(x0, y0, x1, y1, px, py), _segment_d2(x1, y1, x2, y2, px, py)),
             _segment_d2(x2, y2, x0, y0, px, py),
         )
         inside = (w > 0).all(dim=-1)
         keep = inside | (d2 < thr)
         a = torch.where(inside, d2, -d2) / settings.sigma
     elif settings.dist_mode == "barycentric":
-        m = w.amin(dim=-1)
+        m = first_min(first_min(w0, w1), w2)
         d = torch.sign(m) * m * m
         keep = -d < thr
         a = d / settings.sigma

@@ -25,6 +25,7 @@ from ... import binning
 from ...checks import texels_per_side
 from ...constants import RGB_CODES, mode_codes
 from ...settings import RasterSettings
+from .._autograd import refuse_double_backward
 from . import kernels as K
 
 _THREADS_ENV = "VMR_WARP_THREADS"
@@ -360,8 +361,8 @@ class _Rasterize(torch.autograd.Function):
         return rgba
 
     @staticmethod
-    @torch.autograd.function.once_differentiable
     def backward(ctx, grad_rgba):
+        refuse_double_backward("warp")
         fv, tex, *saved = ctx.saved_tensors
         if not (ctx.needs_input_grad[0] or ctx.needs_input_grad[1]):
             return None, None, None
@@ -379,6 +380,7 @@ class WarpRenderer:
     name = "warp"
     devices = ("cpu", "cuda")
     supports_float64 = True
+    supports_double_backward = False  # hand-written backward kernel: create_graph=True raises
     deterministic = ("cpu",)  # CPU: every element written by one thread; CUDA: backward atomics
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:

@@ -276,54 +276,60 @@ def _build_kernels(T):
             s01 = seg_d2(x0, y0, x1, y1, px, py)
             s12 = seg_d2(x1, y1, x2, y2, px, py)
             s20 = seg_d2(x2, y2, x0, y0, px, py)
-            m1 = wp.min(s01, s12)
-            # torch.minimum's adjoint: ties split the gradient in halves
-            gm1 = zero
-            g20 = zero
-            if m1 == s20:
-                gm1 = T(0.5) * gd2
-                g20 = T(0.5) * gd2
-            elif m1 < s20:
-                gm1 = gd2
-            else:
-                g20 = gd2
-            g01 = zero
-            g12 = zero
-            if s01 == s12:
-                g01 = T(0.5) * gm1
-                g12 = T(0.5) * gm1
-            elif s01 < s12:
-                g01 = gm1
-            else:
-                g12 = gm1
-            if g01 != zero:
-                e = seg_d2_bwd(x0, y0, x1, y1, px, py, g01)
-                g0[0] += e[0]
-                g0[1] += e[1]
-                g1[0] += e[2]
-                g1[1] += e[3]
-            if g12 != zero:
-                e = seg_d2_bwd(x1, y1, x2, y2, px, py, g12)
-                g1[0] += e[0]
-                g1[1] += e[1]
-                g2[0] += e[2]
-                g2[1] += e[3]
-            if g20 != zero:
-                e = seg_d2_bwd(x2, y2, x0, y0, px, py, g20)
-                g2[0] += e[0]
-                g2[1] += e[1]
-                g0[0] += e[2]
-                g0[1] += e[3]
+            # the tie rule (renderers.constants): the lowest-index nearest edge takes the gradient
+            edge = int(0)  # noqa: UP018
+            best = s01
+            if s12 < best:
+                edge = 1
+                best = s12
+            if s20 < best:
+                edge = 2
+            if gd2 != zero:
+                # edge k runs from corner k to corner k + 1 (mod 3)
+                ax = x0
+                ay = y0
+                bx = x1
+                by = y1
+                if edge == 1:
+                    ax = x1
+                    ay = y1
+                    bx = x2
+                    by = y2
+                elif edge == 2:
+                    ax = x2
+                    ay = y2
+                    bx = x0
+                    by = y0
+                e = seg_d2_bwd(ax, ay, bx, by, px, py, gd2)
+                if edge == 0:
+                    g0[0] += e[0]
+                    g0[1] += e[1]
+                    g1[0] += e[2]
+                    g1[1] += e[3]
+                elif edge == 1:
+                    g1[0] += e[0]
+                    g1[1] += e[1]
+                    g2[0] += e[2]
+                    g2[1] += e[3]
+                else:
+                    g2[0] += e[0]
+                    g2[1] += e[1]
+                    g0[0] += e[2]
+                    g0[1] += e[3]
         elif dist_mode == BARYCENTRIC:
             m = wp.min(wp.min(w[0], w[1]), w[2])
             gm = (ga / sigma) * T(2.0) * wp.sign(m) * m
-            ties = int(0)  # noqa: UP018
+            # the tie rule: the lowest-index smallest barycentric takes the gradient
+            kmin = int(0)  # noqa: UP018
+            wmin = w[0]
+            if w[1] < wmin:
+                kmin = 1
+                wmin = w[1]
+            if w[2] < wmin:
+                kmin = 2
             for k in range(3):
-                if w[k] == m:
-                    ties += 1
-            for k in range(3):
-                if w[k] == m:
-                    gw[k] = gw[k] + gm / T(ties)
+                if k == kmin:
+                    gw[k] = gw[k] + gm
         # w_k = n_k / ac
         gac = -(gw[0] * n0 + gw[1] * n1 + gw[2] * n2) / (ac * ac)
         gn0 = gw[0] / ac
