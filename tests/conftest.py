@@ -1,7 +1,6 @@
-import os
+# Dr.Jit needs LLVM >= 18 (the project's set-up installs Debian's libllvm19). The project's one
+# finder points DRJIT_LIBLLVM_PATH at it before any test imports drjit or mitsuba, so the whole
+# test process loads the same libLLVM whichever test imports drjit first.
+from renderers.llvm import configure_llvm_path
 
-# Dr.Jit needs LLVM >= 18; the project's set-up installs Debian's libllvm19. The backend also
-# sets this itself when unset; doing it here keeps the test process consistent.
-for cand in ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1"):
-    if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(cand):
-        os.environ["DRJIT_LIBLLVM_PATH"] = cand
+configure_llvm_path()

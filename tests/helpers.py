@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 
-import pytest
 import torch
 
 import renderers
@@ -26,17 +24,9 @@ def zbuffer(fv, settings=None, renderer="torch", **kw):
     return depth.cpu(), index.cpu()
 
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
 # Tolerances of cross-backend agreement: (forward abs, gradient relative to the gradient's max).
 # float32 at gamma = 1e-2 reaches ~1e-6 (spec precision note); we allow some headroom.
 TOLERANCES = {torch.float64: (1e-9, 1e-7), torch.float32: (2e-4, 2e-3)}
-
-
-def need_shared():
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"shared data folder {SHARED_DATA} is absent")
-    return SHARED_DATA
 
 
 def random_soup(b=2, f=6, dtype=torch.float64, seed=0, depth=(1.5, 4.5), span=0.9):

@@ -10,8 +10,8 @@ project's :class:`renderers.cameras.PerspectiveCamera`, and filtered by a box of
 bias (projective sampling of the silhouette), so the soft rasterizer's gradients can be checked
 for direction against it.
 
-Mitsuba (and drjit) are imported lazily, after pointing Dr.Jit at a working libLLVM (see
-``renderers/backends/drjit/llvm.py``). Variant: ``llvm_ad_rgb`` (CPU).
+Mitsuba (and drjit) are imported lazily, after :func:`renderers.llvm.require_llvm` has pointed
+Dr.Jit at a working libLLVM and checked it in a subprocess. Variant: ``llvm_ad_rgb`` (CPU).
 
 Camera mapping: :func:`opencv_sensor` (OpenCV x right, y down, z forward -> Mitsuba x left, y
 up, z forward; the project's one such conversion). The reference supports only square pixels
@@ -35,15 +35,9 @@ def _mitsuba():
     """Import mitsuba once, with a working libLLVM, and select the CPU AD variant (on every call)."""
     global _MI
     if _MI is None:
-        import sys
+        from ..llvm import require_llvm
 
-        from ..backends.drjit import llvm as _llvm
-
-        if "drjit" not in sys.modules:
-            _llvm.configure_llvm_path()
-        probe = _llvm.probe()
-        if not probe.ok:
-            raise RuntimeError(f"mitsuba reference unavailable: {probe.message}")
+        require_llvm("mitsuba reference")  # the llvm variant JITs: a bad libLLVM would abort the process
         try:
             import mitsuba as mi
         except ImportError as exc:

@@ -14,31 +14,37 @@ principal point, IoU > 0.95).
 Colours: inputs are display sRGB; reflectances are converted to linear, and the linear
 render is composited over the (linearised) background and encoded back to sRGB.
 
-Variants: "scalar_rgb" (default; multi-threaded, no JIT warm-up) or "llvm_ad_rgb". Dr.Jit's
-LLVM variants need ``DRJIT_LIBLLVM_PATH`` (e.g. ``/usr/lib/x86_64-linux-gnu/libLLVM-19.so``)
-set before mitsuba is first imported; this module sets that default when the file exists
-and the variable is unset.
+Variants: "scalar_rgb" (default; multi-threaded, no JIT warm-up) or an "llvm_*" one. libLLVM:
+:mod:`renderers.llvm`, the project's one finder and probe. Before mitsuba is first imported,
+``DRJIT_LIBLLVM_PATH`` is pointed at a working libLLVM when unset; an ``llvm_*`` variant JITs, so
+it first needs the subprocess probe to pass (``RuntimeError`` with the fix otherwise, instead of
+a bad libLLVM aborting the process). Scalar variants never JIT: importing drjit with LLVM 14 or
+15 leaves them working, so they skip the probe.
 """
 
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
+from renderers.llvm import configure_llvm_path, require_llvm
 from renderers.reference.mitsuba import opencv_sensor
 from vmr.data.render_fast import Light, composite, zbuffer_view
 from vmr.data.srgb import linear_from_srgb, srgb_from_linear
 
 DEFAULT_VARIANT = "scalar_rgb"
 DEFAULT_SPP = 32
-_LLVM_DEFAULT = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
 
 
 def _mitsuba(variant: str):
-    if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(_LLVM_DEFAULT):
-        os.environ["DRJIT_LIBLLVM_PATH"] = _LLVM_DEFAULT
+    """Import mitsuba (libLLVM chosen and, for a JIT variant, probed first) and select ``variant``."""
+    if not isinstance(variant, str):
+        raise TypeError(f"variant must be a Mitsuba variant name (str); got {type(variant).__name__}")
+    if variant.startswith("llvm"):
+        require_llvm(f"mitsuba variant {variant!r}")
+    else:
+        configure_llvm_path()
     try:
         import mitsuba as mi
     except ImportError as e:  # pragma: no cover - depends on the install
