@@ -143,22 +143,22 @@ class KeypointMap:
         dev, dtype = self.device, flow_image_coords.dtype
         flow = flow_image_coords.detach().to(dev)
         kp = keypoints.detach().to(dev, dtype)
-        px = flow.new_tensor([w / 2, h / 2])  # pixels per grid unit along x, y
-        texel_px = flow * px  # (B, F, T, 2)
-        kp_px = ndc_to_grid(kp[..., :2], (h, w)) * px  # (B, K, 2)
-        kvis = kp[..., 2] > 0.5  # (B, K)
+        # pixels per grid unit (W / 2 across, H / 2 down), divided by sqrt(2) sigma: then the
+        # Gaussian is exp(-|a - b|^2) of the scaled points
+        unit = flow.new_tensor([w / 2, h / 2]) / (math.sqrt(2.0) * self.sigma_px)
+        texel_pt = flow * unit  # (B, F, T, 2)
+        kp_pt = ndc_to_grid(kp[..., :2], (h, w)) * unit  # (B, K, 2)
+        kvis = (kp[..., 2] > 0.5).to(dtype)  # (B, K)
         weight = visible.to(dev, dtype)  # (B, F, T)
-        inv = 1.0 / (2.0 * self.sigma_px**2)
         step = max(1, self.settings.chunk_elements // (k * f * t))
         for s in range(0, b, step):
             c = slice(s, min(b, s + step))
-            dx = texel_px[c, None, :, :, 0] - kp_px[c, :, 0, None, None]  # (b, K, F, T)
-            dy = texel_px[c, None, :, :, 1] - kp_px[c, :, 1, None, None]
-            g = torch.exp(-(dx.square_() + dy.square_()) * inv)
-            g = g * weight[c, None] * kvis[c, :, None, None]
-            self.heat += g.sum(0, dtype=torch.float64)
+            g = texel_pt[c, None, :, :, 0] - kp_pt[c, :, 0, None, None]  # (b, K, F, T)
+            dy = texel_pt[c, None, :, :, 1] - kp_pt[c, :, 1, None, None]
+            g = g.square_().add_(dy.square_()).neg_().exp_().mul_(weight[c, None]).mul_(kvis[c, :, None, None])
+            self.heat += g.sum(0, dtype=torch.float64)  # float64 sums: the chunking changes no digit that matters
         self.num_images += b
-        self.votes += kvis.sum(0)
+        self.votes += (kp[..., 2] > 0.5).sum(0)
         self.face = self.barycentric = self.peak = None
 
     # ------------------------------------------------------------------ result
