@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 
-from benchmarks import driver as bench_driver
+from vmr_bench import driver as bench_driver
 
 
 def test_bench_tiny_torch(tmp_path, capsys):
@@ -46,7 +46,7 @@ def test_bench_tiny_torch(tmp_path, capsys):
 def test_compare_flags_a_wrong_backend():
     import torch
 
-    from benchmarks import bm_raster
+    from vmr_bench import bm_raster
 
     ref = (torch.zeros(1, 4, 8, 8), torch.ones(5), torch.ones(7))
     same = bm_raster.compare(ref, (ref[0] + 1e-5, ref[1] * 1.001, ref[2]))
@@ -55,3 +55,16 @@ def test_compare_flags_a_wrong_backend():
     assert not off["ok"]
     bad_grad = bm_raster.compare(ref, (ref[0], ref[1] * 1.1, ref[2]))
     assert not bad_grad["ok"]
+
+
+def test_vmr_finds_bench_through_its_entry_point():
+    """``vmr bench`` reaches vmr_bench.driver by the entry-point group ``vmr.commands`` (vmr/cli.py
+    imports no benchmark module): the parsed command runs the driver's ``run``."""
+    from importlib.metadata import entry_points
+
+    from vmr.cli import build_parser
+
+    (ep,) = [e for e in entry_points(group="vmr.commands") if e.name == "bench"]
+    assert ep.load() is bench_driver.add_bench_command
+    args = build_parser().parse_args(["bench", "--tiny", "--list"])
+    assert args.func is bench_driver.run

@@ -147,12 +147,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_fit)
 
-    try:
-        from benchmarks.driver import add_bench_command
-    except ImportError as exc:  # benchmarks ship with the source tree
-        _missing(sub, "bench", f"benchmarks unavailable: {exc}")
-    else:
-        add_bench_command(sub)
+    # commands other packages register (vmr_bench: `bench`) through the entry-point group
+    # "vmr.commands" (pyproject.toml): vmr never imports them
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="vmr.commands"):
+        try:
+            add_command = ep.load()
+        except ImportError as exc:
+            _missing(sub, ep.name, f"{ep.name} unavailable: {exc}")
+        else:
+            add_command(sub)
     try:
         from .data.cli import add_data_commands
     except ImportError as exc:

@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import drjit as dr  # noqa: E402
 
 import renderers  # noqa: E402
-from benchmarks import cases as C  # noqa: E402
+from vmr_bench import cases as C  # noqa: E402
 
 
 def main():

@@ -71,7 +71,7 @@ step_units() {
 step_bench() {
     local plots=""
     python3 -c "import matplotlib" 2>/dev/null || plots="--no-plots"
-    timeout ${BENCH_TIMEOUT:-240} python3 -m benchmarks --device cuda --no-dense $plots ${BACKENDS:+--backends $BACKENDS} --out "$OUT/bench" 2>&1 \
+    timeout ${BENCH_TIMEOUT:-240} python3 -m vmr_bench --device cuda --no-dense $plots ${BACKENDS:+--backends $BACKENDS} --out "$OUT/bench" 2>&1 \
         | tee "$OUT/bench_cuda.log" | tail -70
 }
 
@@ -82,7 +82,7 @@ step_profile() {
 }
 
 step_fit() {
-    timeout ${FIT_TIMEOUT:-120} python3 -m benchmarks.bm_fit_step --device cuda --sizes 128,256 --views 8 ${BACKENDS:+--backends $BACKENDS} \
+    timeout ${FIT_TIMEOUT:-120} python3 -m vmr_bench.bm_fit_step --device cuda --sizes 128,256 --views 8 ${BACKENDS:+--backends $BACKENDS} \
         --json "$OUT/fit_step_cuda.json" 2>&1 | tee "$OUT/fit_step_cuda.md" | tail -12
 }
 

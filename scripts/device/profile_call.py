@@ -25,7 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import renderers  # noqa: E402
-from benchmarks import cases as C  # noqa: E402
+from vmr_bench import cases as C  # noqa: E402
 
 
 def _sync(dev):

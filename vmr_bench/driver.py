@@ -1,6 +1,7 @@
 """``vmr bench``: time every available rasterizer backend against each other and the dense baseline.
 
-Usage (the lead wires :func:`add_bench_command` into ``vmr``; ``python -m benchmarks`` works too)::
+Usage (``vmr`` finds :func:`add_bench_command` through the entry point ``bench`` of the group
+``vmr.commands`` in pyproject.toml, without importing this package; ``python -m vmr_bench`` works too)::
 
     vmr bench                         # full suite, every available backend, results/<device>/
     vmr bench --quick                 # small subset, under two minutes
@@ -27,7 +28,10 @@ from . import bm_raster as BM
 from . import cases as C
 from . import report as R
 
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
+# Default output: benchmarks/results/ of the source checkout this package sits in (the results
+# committed with the code), else of the current folder.
+_SOURCE_ROOT = Path(__file__).resolve().parents[1]
+RESULTS_DIR = (_SOURCE_ROOT if (_SOURCE_ROOT / "pyproject.toml").is_file() else Path.cwd()) / "benchmarks" / "results"
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:

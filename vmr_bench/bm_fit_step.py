@@ -1,6 +1,6 @@
 """Time one step of ``vmr fit`` (render, losses, backward, optimiser step) per backend.
 
-    python -m benchmarks.bm_fit_step --device cuda --sizes 128,256 --views 8
+    python -m vmr_bench.bm_fit_step --device cuda --sizes 128,256 --views 8
 
 Backends are interleaved, warm-up steps excluded; prints a Markdown table and writes JSON.
 """

@@ -1,6 +1,6 @@
 """Rasterizer benchmark: forward, backward and both, every available backend, same inputs, one process.
 
-Per case (see :mod:`benchmarks.cases`):
+Per case (see :mod:`vmr_bench.cases`):
 
 1. count the relevant pixel-face pairs (the work the spec's culling leaves);
 2. first call of every backend, timed apart (compilation, caches), which also gives its output
@@ -397,7 +397,3 @@ def run_suite(specs: list[C.CaseSpec], cfg: BenchConfig, on_case=None) -> list[d
         if on_case is not None:
             on_case(records)
     return records
-
-
-def is_finite(x) -> bool:
-    return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
