@@ -16,9 +16,10 @@ factorisation of the annotated keypoints. This module does the same in the rende
 3. Metric upgrade: the affine cameras M_hat (2N, 3) become M_hat Q with each camera's two rows
    orthogonal and of equal length; G = Q Q^T solves a homogeneous linear system (6 unknowns).
    Each camera is then a scale s_i and a rotation R_i (rows r1, r2 from the polar factor of its
-   2 x 3 block, r3 = r1 x r2), and a few rounds of alternation on the visible entries only
-   (shape by least squares, cameras by an affine fit projected onto scale x rotation) refine
-   the weak-perspective fit.
+   2 x 3 block, r3 = r1 x r2). Rounds of alternation on the visible entries only then refine
+   the weak-perspective fit: the shape by linear least squares; each camera by the better of
+   an affine fit projected onto scale x rotation and its current value, then a few
+   depth-filling Procrustes rounds (each a descent step).
 4. Canonical alignment (:func:`align_to_canonical`): rotate so that +x runs from right to left
    keypoints (mean over the left/right pairs), +z from tail to head, +y = z x x; then reflect
    y -> -y if the back lies below the belly. That reflection is exactly orthography's depth
@@ -92,7 +93,8 @@ class SfmResult:
     keypoints: (K, 3) 3-D keypoints (centroid at the origin, largest radius ``settings.radius``).
     valid: (N,) bool, False for images left out (fewer than ``min_visible`` visible keypoints);
         their cameras are the identity rotation, the median scale and the visible keypoints' mean.
-    residual: RMS distance (NDC) between visible keypoints of valid images and their reprojection.
+    residual: RMS distance (NDC) between visible keypoints of valid images (and their mirrored
+        copies) and their reprojection.
     iterations: completion passes run in step 2.
     aligned: True once :func:`align_to_canonical` has run.
     """
