@@ -205,3 +205,12 @@ def test_bad_template_arguments():
         T.template_from_mesh(np.zeros((5, 2)), np.zeros((4, 3), dtype=int))
     with pytest.raises(ValueError, match="faces"):
         T.template_from_mesh(np.random.rand(6, 3), np.full((4, 3), 9))
+
+
+def test_package_import_is_light():
+    import subprocess
+    import sys
+
+    code = "import sys, vmr.model; print(sorted(m for m in ('torch', 'trimesh', 'scipy', 'renderers') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]"
