@@ -190,7 +190,9 @@ def test_best_rotations_against_svd(dtype, tol):
     eye = torch.eye(3, dtype=dtype)
     assert float((r @ r.mT - eye).abs().max()) < tol and float((torch.linalg.det(r) - 1).abs().max()) < tol
     # rank 1 (all edges parallel): any rotation mapping the one direction is optimal; check the trace
-    a = torch.randn(200, 3, 1, dtype=torch.float64, generator=g) * torch.randn(200, 1, 3, dtype=torch.float64, generator=g)
+    a = torch.randn(200, 3, 1, dtype=torch.float64, generator=g) * torch.randn(
+        200, 1, 3, dtype=torch.float64, generator=g
+    )
     r1 = M.best_rotations(a.to(dtype)).double()
     best = torch.linalg.svdvals(a)[:, 0]
     torch.testing.assert_close(torch.einsum("nij,nji->n", r1, a), best, atol=tol * 10, rtol=tol * 10)

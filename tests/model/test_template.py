@@ -211,6 +211,7 @@ def test_package_import_is_light():
     import subprocess
     import sys
 
-    code = "import sys, vmr.model; print(sorted(m for m in ('torch', 'trimesh', 'scipy', 'renderers') if m in sys.modules))"
+    heavy = "('torch', 'trimesh', 'scipy', 'renderers')"
+    code = f"import sys, vmr.model; print(sorted(m for m in {heavy} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

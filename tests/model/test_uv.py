@@ -20,12 +20,11 @@ def ico():
 
 def test_phi_known_points():
     pts = torch.tensor(
-        [[0, 0, 1.0], [1, 0, 0], [-1, 0, 0], [0, 2, 0], [0, -3, 0], [1e-12, 0, -1], [1, 1, 0], [-1e-12, 0, -1]], dtype=torch.float64
+        [[0, 0, 1.0], [1, 0, 0], [-1, 0, 0], [0, 2, 0], [0, -3, 0], [1e-12, 0, -1], [1, 1, 0], [-1e-12, 0, -1]],
+        dtype=torch.float64,
     )
     uv = U.sphere_to_uv(pts)
-    expected = torch.tensor(
-        [[0, 0], [0.5, 0], [-0.5, 0], [0, -1], [0, 1], [1, 0], [0.5, -0.5]], dtype=torch.float64
-    )
+    expected = torch.tensor([[0, 0], [0.5, 0], [-0.5, 0], [0, -1], [0, 1], [1, 0], [0.5, -0.5]], dtype=torch.float64)
     torch.testing.assert_close(uv[:5], expected[:5])
     # either side of the seam at the back: x > 0 gives u -> 1, x < 0 gives u -> -1
     assert abs(uv[5, 0] - 1) < 1e-9 and abs(uv[5, 1]) < 1e-12
@@ -35,7 +34,11 @@ def test_phi_known_points():
 
 def test_phi_inverse_round_trips():
     g = torch.Generator().manual_seed(0)
-    x = torch.randn(2000, 3, dtype=torch.float64, generator=g) * torch.rand(2000, 1, dtype=torch.float64, generator=g) * 5
+    x = (
+        torch.randn(2000, 3, dtype=torch.float64, generator=g)
+        * torch.rand(2000, 1, dtype=torch.float64, generator=g)
+        * 5
+    )
     torch.testing.assert_close(U.uv_to_sphere(U.sphere_to_uv(x)), x / x.norm(dim=1, keepdim=True), atol=1e-12, rtol=0)
     uv = torch.rand(2000, 2, dtype=torch.float64, generator=g) * 2 - 1
     torch.testing.assert_close(U.sphere_to_uv(U.uv_to_sphere(uv)), uv, atol=1e-12, rtol=0)
@@ -64,13 +67,16 @@ def test_uv_functions_reject_bad_input():
 
 
 def _quaternion(axis, degrees):
-    return cameras.axis_angle_to_quaternion(torch.tensor([axis], dtype=torch.float64), torch.tensor([math.radians(degrees)],
-                                                                                                    dtype=torch.float64))
+    return cameras.axis_angle_to_quaternion(
+        torch.tensor([axis], dtype=torch.float64), torch.tensor([math.radians(degrees)], dtype=torch.float64)
+    )
 
 
 def _views():
     """Six weak-perspective views (front, back, left, right, top, bottom) of the unit sphere."""
-    q = torch.cat([_quaternion([0, 1, 0], a) for a in (0, 180, 90, -90)] + [_quaternion([1, 0, 0], a) for a in (90, -90)])
+    q = torch.cat(
+        [_quaternion([0, 1, 0], a) for a in (0, 180, 90, -90)] + [_quaternion([1, 0, 0], a) for a in (90, -90)]
+    )
     b = q.shape[0]
     return cameras.WeakPerspectiveCamera(torch.full((b,), 0.9, dtype=torch.float64),
                                          torch.zeros(b, 2, dtype=torch.float64), q)  # fmt: skip

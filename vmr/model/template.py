@@ -311,8 +311,8 @@ def fit_icosphere_to(mesh, faces=None, subdivisions: int = 3, symmetric: bool = 
     missed = [i for i, t in enumerate(hits) if len(t) == 0]
     if missed:
         raise ValueError(
-            f"fit_icosphere_to: {len(missed)} of {len(dirs)} rays from the centroid {centre.round(4).tolist()} miss the "
-            "mesh (is it closed, and the centroid inside it?)"
+            f"fit_icosphere_to: {len(missed)} of {len(dirs)} rays from the centroid {centre.round(4).tolist()} "
+            "miss the mesh (is it closed, and the centroid inside it?)"
         )
     radius = np.array([t.max() for t in hits])
     return template_from_mesh(centre[None] + dirs * radius[:, None], sphere_faces, symmetric=symmetric)

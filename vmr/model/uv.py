@@ -160,7 +160,9 @@ def flow_to_texture(flow: torch.Tensor, image: torch.Tensor, table: torch.Tensor
     if not isinstance(flow, torch.Tensor) or flow.dim() != 4 or flow.shape[1] != 2:
         raise ValueError(f"flow: expected a tensor of shape (B, 2, Huv, Wuv), got {getattr(flow, 'shape', flow)}")
     if not isinstance(image, torch.Tensor) or image.dim() != 4 or image.shape[0] != flow.shape[0]:
-        raise ValueError(f"image: expected a tensor of shape ({flow.shape[0]}, C, H, W), got {getattr(image, 'shape', image)}")
+        raise ValueError(
+            f"image: expected a tensor of shape ({flow.shape[0]}, C, H, W), got {getattr(image, 'shape', image)}"
+        )
     where = sample_uv_image(flow, table)  # (B, F, T, 2)
     return sample_uv_image(image, where)
 
