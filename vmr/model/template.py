@@ -163,7 +163,7 @@ def check_star_shaped(vertices, faces, centre=None, rtol: float = 1e-6) -> None:
     blocked = [i for i, t in enumerate(hits) if (t < 1 - rtol).any()]
     if blocked:
         raise ValueError(
-            f"template mesh is not star-shaped about its centroid {c.round(4).tolist()}: the rays to {len(blocked)} "
+            f"template mesh is not star-shaped about {c.round(4).tolist()}: the rays to {len(blocked)} "
             f"of {len(v)} vertices cross the surface first (e.g. vertices {blocked[:5]}); the UV map needs every "
             "vertex visible from the centre: use fit_icosphere_to(mesh) or another mesh"
         )
@@ -174,7 +174,7 @@ def check_star_shaped(vertices, faces, centre=None, rtol: float = 1e-6) -> None:
     if len(folded):
         raise ValueError(
             f"template mesh is not star-shaped: {len(folded)} of {len(f)} faces turn clockwise (or collapse) when "
-            f"projected onto the sphere about the centroid (e.g. faces {folded[:5].tolist()}); faces must be "
+            f"projected onto the sphere about {c.round(4).tolist()} (e.g. faces {folded[:5].tolist()}); faces must be "
             "counter-clockwise seen from outside and visible from the centre"
         )
 
