@@ -86,8 +86,15 @@ class ImageSet:
 def load_images(root, split: str = "train", limit: int | None = None, progress: bool = True) -> ImageSet:
     """Read split ``split`` of the rendered collection at ``root`` into memory (no ground truth).
 
-    Raises ValueError when the split is empty or holds several categories.
+    ``root``: a collection folder, or several separated by commas (read in order and concatenated;
+    e.g. collections written in parallel with different seeds). Raises ValueError when the split is
+    empty or holds several categories.
     """
+    roots = [r.strip() for r in str(root).split(",") if r.strip()]
+    if len(roots) > 1:
+        parts = [load_images(r, split, None, progress) for r in roots]
+        merged = concatenate(parts)
+        return merged if limit is None else merged.subset(torch.arange(min(int(limit), len(merged))))
     reader = RenderedCollection(root, split=split, ground_truth=False)
     n = len(reader) if limit is None else min(len(reader), int(limit))
     if n == 0:
@@ -114,3 +121,14 @@ def load_images(root, split: str = "train", limit: int | None = None, progress: 
     names = list(KEYPOINT_NAMES.get(category, []))
     flip = torch.as_tensor(np.asarray(flip_permutation(category)) if names else np.zeros(0), dtype=torch.long)
     return ImageSet(images, masks, keypoints, has, ids, category, names, flip)
+
+
+def concatenate(parts: list[ImageSet]) -> ImageSet:
+    """One :class:`ImageSet` of several of one category (ids prefixed by their part's number)."""
+    cats = {p.category for p in parts}
+    if len(cats) != 1:
+        raise ValueError(f"collections of different categories {sorted(cats)} cannot be trained together")
+    return ImageSet(torch.cat([p.images for p in parts]), torch.cat([p.masks for p in parts]),
+                    torch.cat([p.keypoints for p in parts]), torch.cat([p.has_keypoints for p in parts]),
+                    [f"{i}:{sid}" for i, p in enumerate(parts) for sid in p.ids], parts[0].category,
+                    parts[0].keypoint_names, parts[0].flip)  # fmt: skip

@@ -169,4 +169,16 @@ class Objective:
         if proj.shape[1] != target.shape[1]:
             raise ValueError(f"the model has {proj.shape[1]} keypoints, the batch {target.shape[1]}")
         visible = (target[..., 2] > 0.5) & batch["has_keypoints"][:, None] & defined[None]
-        return keypoint_loss(proj, target[..., :2], visible)
+        loss = keypoint_loss(proj, target[..., :2], visible)
+        world = _world_size()
+        if world > 1:  # normalise by the global batch's visible keypoints, so DDP's mean over ranks is the global mean
+            local = visible.sum().to(loss.dtype)
+            total = local.detach().clone()
+            torch.distributed.all_reduce(total)
+            loss = loss * local.clamp(min=1) * world / total.clamp(min=1)
+        return loss
+
+
+def _world_size() -> int:
+    dist = torch.distributed
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1

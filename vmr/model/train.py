@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmr.checkpoint import atomic_torch_save, load_checkpoint
+from vmr.checkpoint import atomic_torch_save, check_config, interrupt_guard, load_checkpoint
 
 from .images import ImageSet, load_images
 from .losses import LossWeights, combine_losses
@@ -352,6 +352,7 @@ class Context:
     rank: int = 0
     world: int = 1
     logger: Logger | None = None
+    callback: object = None  # called as callback(stage, step, logged) after every step
 
 
 def _checkpoint(ctx: Context, stage: str, step: int, model: CategoryModel, optimizer, extra: dict) -> Path:
@@ -388,16 +389,20 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
               f"device {device}, batch {cfg.batch_size}")  # fmt: skip
     bar = tqdm(total=total, initial=step, desc=stage, disable=not ctx.progress or ctx.rank != 0, dynamic_ncols=True)
     last_map_epoch = None if resume is None else resume.get("keypoint_map_epoch")
+    guard_cm = interrupt_guard()
+    guard = guard_cm.__enter__()
     try:
         for phase in phases:
             if step >= phase.end:
                 continue
             model.net.set_stage(phase.flags)
             net = model
-            if ctx.world > 1:
-                net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+            if ctx.world > 1:  # parameters frozen in this phase are left out of DDP's buckets
+                ids = [device.index] if device.type == "cuda" else None
+                net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
             model.train()
             while step < phase.end:
+                guard.check()  # a Ctrl-C is honoured here, between whole steps
                 epoch = plan.epoch_of(step)
                 if phase.keypoints == "map" and last_map_epoch != epoch:
                     update_keypoint_map(model, objective, ctx.train, device, cfg.keypoint_map_images,
@@ -422,6 +427,8 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                 step += 1
                 bar.update(1)
                 bar.set_postfix({k: f"{v:.3g}" for k, v in logged.items()}, refresh=False)
+                if ctx.callback is not None:
+                    ctx.callback(stage, step, logged)
                 if ctx.logger is not None and (step % 10 == 0 or step == phase.end):
                     ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0})
                 if step % cfg.val_every == 0 or step == total:
@@ -433,10 +440,13 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                 if step % cfg.save_every == 0 or step == phase.end:
                     _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
     except KeyboardInterrupt:
+        if guard.forced:  # a second Ctrl-C may land mid-update: keep the last whole checkpoint
+            raise
         path = _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
-        bar.close()
         raise TrainingInterrupted(path) from None
-    bar.close()
+    finally:
+        guard_cm.__exit__(None, None, None)
+        bar.close()
     return model
 
 
@@ -451,39 +461,65 @@ class TrainingInterrupted(Exception):
 # ------------------------------------------------------------------------------ the chain
 
 
+RESUMABLE_CHANGES = ("stage1_steps", "stage2_steps", "save_every", "val_every", "device", "renderer")
+
+
 def _resume_state(ctx: Context, stage: str) -> dict | None:
+    """The checkpoint of ``stage`` in the output folder, if any, checked against the current config.
+
+    The step counts may grow (a resumed run extends), the device and backend may change; any other
+    differing field is refused with its name and both values.
+    """
     path = ctx.out / f"{stage}.ckpt.pt"
     if not path.exists():
         return None
     state = load_checkpoint(path, map_location="cpu")
-    stored = TrainConfig.from_dict(state["config"])
-    differing = [f.name for f in dataclasses.fields(TrainConfig)
-                 if f.name not in ("stage1_steps", "stage2_steps", "save_every", "val_every", "device", "renderer")
-                 and getattr(stored, f.name) != getattr(ctx.cfg, f.name)]  # fmt: skip
-    if differing:
-        detail = "; ".join(f"{k}: checkpoint {getattr(stored, k)!r}, now {getattr(ctx.cfg, k)!r}" for k in differing)
-        raise ValueError(f"{path} was written with other settings ({detail}); use another --out or the same settings")
+    stored = TrainConfig.from_dict(state["config"]).to_dict()
+    check_config(stored, ctx.cfg.to_dict(), RESUMABLE_CHANGES, source=str(path))
     return state
 
 
+def distributed_setup(device: str) -> tuple[int, int, torch.device]:
+    """(rank, world size, device) of this process; under ``torchrun`` (WORLD_SIZE > 1) the process
+    group is initialised (NCCL on CUDA, gloo on the CPU) and each rank takes GPU LOCAL_RANK."""
+    import os
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, torch.device(device)
+    dist = torch.distributed
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(dev)
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size(), dev
+
+
 def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: bool = True,
-          rank: int = 0, world: int = 1) -> dict:  # fmt: skip
+          callback=None) -> dict:  # fmt: skip
     """Run ``stages`` of the chain into ``out``; returns a summary (also ``out/summary.json``).
 
     Writes ``out/{stage}.ckpt.pt`` (full checkpoints), ``out/{stage}.model.pt`` (weights for
     :func:`vmr.model.io.load_model`), ``out/log.csv``, ``out/tensorboard/``, ``out/summary.json``.
+    Under ``torchrun`` each rank takes an equal share of every global batch and rank 0 writes.
+    ``callback(stage, step, logged)`` runs after every optimiser step (progress hooks, tests).
     """
     from .io import save_model
 
+    rank, world, device = distributed_setup(cfg.device)
+    if cfg.batch_size % world:
+        raise ValueError(f"TrainConfig.batch_size={cfg.batch_size} is not divisible by the {world} processes")
     out = Path(out)
     if not cfg.data:
         raise ValueError("TrainConfig.data: the training collection's folder is required (--data)")
-    if not Path(cfg.data).is_dir():
-        raise FileNotFoundError(f"--data {cfg.data!r}: no such collection folder")
+    for folder in cfg.data.split(","):
+        if not Path(folder.strip()).is_dir():
+            raise FileNotFoundError(f"--data {folder.strip()!r}: no such collection folder")
     for s in stages:
         if s not in STAGES:
             raise ValueError(f"stage {s!r}: expected one of {STAGES}")
-    device = torch.device(cfg.device)
     t0 = time.time()
     train_set = load_images(cfg.data, "train", cfg.limit_images, progress)
     val_set = load_images(cfg.data, "val", cfg.val_images, progress)
@@ -495,7 +531,8 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
               for s in STAGES}  # fmt: skip
     existing = next((st for st in states.values() if st is not None), None)
     start = existing["start"] if existing is not None else sfm_start(train_set, template, progress and rank == 0)
-    ctx = Context(cfg, out, device, train_set, val_set, start, progress, rank, world, Logger(out, rank == 0))
+    ctx = Context(cfg, out, device, train_set, val_set, start, progress, rank, world, Logger(out, rank == 0),
+                  callback)  # fmt: skip
     summary = {"config": cfg.to_dict(), "sfm_residual": start["residual"], "stages": {}}
     model = None
     try:

@@ -1,0 +1,195 @@
+"""The training chain on a tiny collection: ground truth never loaded, batches reproducible, resume exact,
+K-means bases, both stages end to end, and the gloo DDP run equal to one process."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from vmr.errors import CheckpointError
+from vmr.model import train as T
+from vmr.model.losses import LossWeights
+from vmr.model.objective import ObjectiveConfig
+
+
+@pytest.fixture(scope="module")
+def tiny_collection(tmp_path_factory):
+    from vmr.data import CollectionConfig, write_collection
+
+    out = tmp_path_factory.mktemp("birds")
+    cfg = CollectionConfig(assets=["procedural/bird"], n=20, size=32, renderer="fast", background="solid",
+                           split_fractions=(0.8, 0.2, 0.0), seed=3)  # fmt: skip
+    write_collection(cfg, out, progress=False)
+    return str(out)
+
+
+def tiny_config(data: str, **kw) -> T.TrainConfig:
+    base = dict(data=data, renderer="torch", objective=ObjectiveConfig(renderer="torch"), batch_size=4,
+                uv_size=(32, 32), texels_per_side=2, template_subdivisions=1, num_bases=2, stage1_steps=3,
+                stage2_steps=2, save_every=2, val_every=100, val_images=4, keypoint_map_images=8)  # fmt: skip
+    base.update(kw)
+    return T.TrainConfig(**base)
+
+
+def test_training_reads_no_ground_truth(tiny_collection, monkeypatch):
+    """The reader is opened with ground_truth=False and no batch carries a gt_ key."""
+    from vmr.model import images as I
+
+    seen = []
+    real = I.RenderedCollection
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("ground_truth", True))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(I, "RenderedCollection", spy)
+    s = I.load_images(tiny_collection, "train", progress=False)
+    assert seen and not any(seen)
+    batch = s.batch(torch.arange(2))
+    assert not [k for k in batch if k.startswith("gt_")]
+    assert {f.name for f in dataclasses.fields(s)} == {"images", "masks", "keypoints", "has_keypoints", "ids",
+                                                        "category", "keypoint_names", "flip"}  # fmt: skip
+
+
+def test_flip_mirrors_image_mask_and_keypoints(tiny_collection):
+    from vmr.model.images import load_images
+
+    s = load_images(tiny_collection, "train", progress=False)
+    a = s.batch([0, 1], flip=[False, False])
+    b = s.batch([0, 1], flip=[True, False])
+    assert torch.equal(b["image"][0], a["image"][0].flip(-1))
+    assert torch.equal(b["mask"][0], a["mask"][0].flip(-1))
+    assert torch.equal(b["image"][1], a["image"][1])
+    k = s.flip
+    torch.testing.assert_close(b["keypoints"][0, :, 0], -a["keypoints"][0, k, 0])
+    assert torch.equal(b["keypoints"][0, :, 2], a["keypoints"][0, k, 2])
+
+
+def test_batch_plan_is_a_function_of_seed_stage_and_step():
+    p1, p2 = T.BatchPlan(10, 4, 0, 0, 0.5), T.BatchPlan(10, 4, 0, 0, 0.5)
+    for step in (5, 0, 3):
+        i1, f1 = p1.indices(step)
+        i2, f2 = p2.indices(step)
+        assert torch.equal(i1, i2) and torch.equal(f1, f2)
+    # each epoch visits every image once
+    seen = torch.cat([p1.indices(s)[0] for s in range(5)])  # 20 positions = 2 epochs of 10
+    assert sorted(seen[:10].tolist()) == list(range(10)) and sorted(seen[10:].tolist()) == list(range(10))
+    assert not torch.equal(T.BatchPlan(10, 4, 1, 0, 0.5).indices(0)[0], p1.indices(0)[0])
+
+
+def test_kmeans_bases_groups_shapes():
+    g = torch.Generator().manual_seed(0)
+    centres = torch.randn(3, 5, 3, generator=g) * 3
+    shapes = centres.repeat_interleave(10, 0) + 0.01 * torch.randn(30, 5, 3, generator=g)
+    bases = T.kmeans_bases(shapes, 3, seed=1)
+    assert bases.shape == (3, 5, 3)
+    d = torch.cdist(bases.reshape(3, -1), centres.reshape(3, -1))
+    assert float(d.min(dim=1).values.max()) < 0.1
+
+
+def test_phases_follow_the_paper():
+    cfg = T.TrainConfig(data="x", stage1_steps=10, stage2_steps=8)
+    p1 = T.stage_phases(cfg, "stage1")
+    assert [(p.start, p.end) for p in p1] == [(0, 2), (2, 10)]
+    assert p1[0].weights.camera > 0 and p1[1].weights.camera == 0
+    p2 = T.stage_phases(cfg, "stage2")
+    assert [(p.start, p.end) for p in p2] == [(0, 4), (4, 8)]  # warm-up : full = 1 : 1
+    warm, full = p2
+    assert not warm.flags.use_deform and warm.weights.arap == 0 and warm.weights.camera > 0
+    assert full.flags.use_deform and full.weights.arap > 0 and full.weights.camera == 0 and full.keypoints == "map"
+
+
+def _params(model):
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def test_chain_runs_end_to_end_and_resume_is_exact(tiny_collection, tmp_path):
+    """Both stages run; a run interrupted (Ctrl-C) in each stage and resumed ends bit for bit where the
+    uninterrupted run ends (torch backend: deterministic on the CPU)."""
+    from vmr.model.io import load_model
+
+    cfg = tiny_config(tiny_collection, stage2_steps=4)
+    full = T.train(cfg, tmp_path / "full", progress=False)
+    assert set(full["stages"]) == {"stage1", "stage2"}
+    assert 0.0 <= full["stages"]["stage2"]["iou"] <= 1.0
+    ref = load_model(tmp_path / "full" / "stage2.model.pt")
+    assert ref.keypoint_source == "map" and ref.fixed_bases.shape[0] <= 2
+
+    stops = {("stage1", 2), ("stage2", 3)}
+
+    def interrupt(stage, step, logged):
+        if (stage, step) in stops:
+            stops.discard((stage, step))
+            raise KeyboardInterrupt
+
+    out = tmp_path / "resumed"
+    for _ in range(2):
+        with pytest.raises(T.TrainingInterrupted) as info:
+            T.train(cfg, out, progress=False, resume=True, callback=interrupt)
+        assert info.value.path.exists()
+    T.train(cfg, out, progress=False, resume=True, callback=interrupt)
+    got = load_model(out / "stage2.model.pt")
+    a, b = _params(ref), _params(got)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_resume_refuses_other_settings(tiny_collection, tmp_path):
+    cfg = tiny_config(tiny_collection, stage1_steps=1, stage2_steps=0)
+    T.train(cfg, tmp_path, stages=("stage1",), progress=False)
+    with pytest.raises(CheckpointError, match="lr"):
+        T.train(dataclasses.replace(cfg, lr=1e-3), tmp_path, stages=("stage1",), progress=False, resume=True)
+
+
+def test_weights_switch_terms_off(tiny_collection, tmp_path):
+    """A zero weight removes the term from the logged losses."""
+    logged_keys = set()
+    cfg = tiny_config(tiny_collection, stage1_steps=1, stage2_steps=0,
+                      stage1_weights=LossWeights(arap=0.0, texture=0.0, flow_dt=0.0))  # fmt: skip
+    T.train(cfg, tmp_path, stages=("stage1",), progress=False, callback=lambda s, k, log: logged_keys.update(log))
+    assert "texture" not in logged_keys and "flow_dt" not in logged_keys and "mask" in logged_keys
+
+
+def _ddp_worker(rank, world, cfg_dict, out, port, result):
+    import os
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank),
+                      LOCAL_RANK=str(rank))  # fmt: skip
+    torch.set_num_threads(1)
+    cfg = T.TrainConfig.from_dict(cfg_dict)
+    T.train(cfg, out, stages=("stage1",), progress=False)
+    torch.distributed.destroy_process_group()
+
+
+def test_gloo_ddp_matches_one_process(tiny_collection, tmp_path):
+    """2 CPU processes (gloo) with the same global batch take the steps of 1 process (GroupNorm model):
+    Adam's first moments (the averaged gradients) and the parameters agree to float32 rounding, far
+    below what one step changes."""
+    import socket
+
+    import torch.multiprocessing as mp
+
+    cfg = tiny_config(tiny_collection, stage1_steps=2, stage2_steps=0, flip_prob=0.5)
+    T.train(cfg, tmp_path / "one", stages=("stage1",), progress=False)
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, cfg.to_dict(), str(tmp_path / "two"), port, None), nprocs=2, join=True)
+    one = torch.load(tmp_path / "one" / "stage1.ckpt.pt")
+    two = torch.load(tmp_path / "two" / "stage1.ckpt.pt")
+    assert one["step"] == two["step"] == 2
+    m1 = [st["exp_avg"] for st in one["optimizer"]["state"].values()]
+    m2 = [st["exp_avg"] for st in two["optimizer"]["state"].values()]
+    assert len(m1) == len(m2) > 0
+    for a, b in zip(m1, m2):
+        scale = float(a.abs().max())
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4 * scale + 1e-12)
+    init = T.new_stage1_model(cfg, one["start"]).state_dict()
+    moved = max(float((one["model"][k] - init[k]).abs().max()) for k in init if init[k].is_floating_point() and init[k].numel())
+    assert moved > 0
+    for k, a in one["model"].items():
+        if a.is_floating_point() and a.numel():
+            assert float((a - two["model"][k]).abs().max()) < 0.05 * moved, k
