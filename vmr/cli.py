@@ -1,43 +1,157 @@
-"""The ``vmr`` command line: info, render, gradcheck, fit, bench, data."""
+"""The ``vmr`` command line: info, render, gradcheck, fit, bench, data.
+
+Errors: a user's mistake (:data:`vmr.errors.USER_ERRORS`: a bad argument, a missing or unreadable
+file, an unknown renderer) prints one line, ``vmr <command>: error: <message>``, and exits 2;
+``vmr --debug ...`` or ``VMR_DEBUG=1`` prints the traceback too. A command that fails removes
+the output folders it created while they are still empty. Ctrl-C exits with 130 (``vmr fit``
+first saves its checkpoint and says how to resume).
+
+Threads: torch's intra-op threads are ``--threads``, else ``$OMP_NUM_THREADS``, else the cores
+this process may run on; OpenMP threads wait passively (``OMP_WAIT_POLICY=PASSIVE`` unless set),
+which keeps the torch backend from collapsing when other processes load the CPU (README).
+"""
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import sys
-from pathlib import Path
+import os
+
+# libgomp reads this once, when torch loads it: set before anything imports torch. Spinning
+# waiters (the default) cost 5-40x per step when the cores are shared (README, "Threads").
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import shlex  # noqa: E402
+import sys  # noqa: E402
+import traceback  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from .errors import USER_ERRORS, Interrupted, one_line  # noqa: E402
+
+AUTO_HELP = "backend name (torch, warp, drjit) or auto: the fastest available on the device (drjit, warp, torch)"
 
 
-def _image_size(text: str):
-    parts = [int(p) for p in text.lower().replace("x", ",").split(",") if p]
-    if len(parts) == 1:
-        return parts[0]
-    if len(parts) == 2:
-        return tuple(parts)
-    raise argparse.ArgumentTypeError(f"--image-size {text!r}: expected S or H,W")
+# ---------------------------------------------------------------------------------------------
+# argparse: defaults in every help, errors on one line, named value types
+
+
+class DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends "(default: X)" to an option's help unless the help already states its default."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text.lower() or action.default in (None, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+
+
+class Parser(argparse.ArgumentParser):
+    """``ArgumentParser`` with :class:`DefaultsFormatter` (subparsers inherit both) and usage errors
+    on one line: ``vmr fit: error: argument --steps: expected a positive integer, got '0'``."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", DefaultsFormatter)
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        action = super().add_argument(*args, **kwargs)
+        if action.help is None and action.option_strings and action.default not in (None, argparse.SUPPRESS):
+            action.help = "default: %(default)s"
+        return action
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return n
+
+
+def image_size(text: str) -> int | tuple[int, int]:
+    """argparse type: S (a square image) or H,W (also HxW), each >= 1."""
+    try:
+        parts = [int(p) for p in text.lower().replace("x", ",").split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"expected S or H,W (positive integers), got {text!r}")
+    return parts[0] if len(parts) == 1 else (parts[0], parts[1])
+
+
+# ---------------------------------------------------------------------------------------------
+# threads
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity), at least 1."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def configure_threads(requested: int | None = None) -> int:
+    """Set torch's intra-op threads: ``requested`` (``--threads``, which also sets the warp
+    backend's ``VMR_WARP_THREADS``), else ``$OMP_NUM_THREADS``, else :func:`usable_cores`.
+    Returns the number set."""
+    import torch
+
+    if requested is not None:
+        n = requested
+        os.environ["VMR_WARP_THREADS"] = str(n)
+    else:
+        env = os.environ.get("OMP_NUM_THREADS", "").strip()
+        n = int(env) if env.isdigit() and int(env) > 0 else usable_cores()
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    return n
+
+
+# ---------------------------------------------------------------------------------------------
+# commands
+
+
+def _log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _announce_renderer(name: str, chosen: str, device: str) -> None:
+    if name == "auto":
+        _log(f"renderer: {chosen} (auto: the fastest available on {device})")
 
 
 def cmd_info(args) -> int:
     import torch
 
     import renderers
+    from renderers.auto import usable_devices
 
     print(f"vmr {__import__('vmr').__version__}  python {platform.python_version()}  torch {torch.__version__}")
     for mod in ("warp", "drjit", "mitsuba", "trimesh"):
         try:
             m = __import__(mod)
-            print(f"{mod:<8} {getattr(m, '__version__', getattr(m, 'config', None) and '?')}")
-        except Exception as exc:
+        except ImportError as exc:
             print(f"{mod:<8} not importable ({type(exc).__name__}: {exc})")
-    print(f"cpu threads (torch): {torch.get_num_threads()}")
-    print(f"cuda: {torch.cuda.is_available()}" + (f" ({torch.cuda.get_device_name(0)})" if torch.cuda.is_available() else ""))
-    print("renderers:")
+        else:
+            print(f"{mod:<8} {getattr(m, '__version__', '?')}")
+    print(f"cpu: {usable_cores()} usable cores, torch threads {torch.get_num_threads()}")
+    if torch.cuda.is_available():
+        names = ", ".join(torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count()))
+        print(f"cuda: {torch.cuda.device_count()} GPU(s): {names}")
+    else:
+        why = "this torch build has no CUDA" if torch.version.cuda is None else "no GPU visible to torch"
+        print(f"cuda: not usable ({why})")
+    print("renderers (devices that work here):")
     for name, status in renderers.available().items():
-        devices = ""
-        if status == "available":
-            devices = " devices=" + ",".join(renderers.get(name).devices)
-        print(f"  {name:<6} {status}{devices}")
+        where = f"  devices: {','.join(usable_devices(name))}" if status == "available" else ""
+        print(f"  {name:<6} {status}{where}")
     return 0
 
 
@@ -48,10 +162,13 @@ def cmd_render(args) -> int:
 
     import renderers
     from renderers import cameras as C
+    from renderers.auto import resolve
 
     from .fit import load_target
 
+    renderer = resolve(args.renderer, args.device)
     v, f, colours = load_target(args.mesh)
+    _announce_renderer(args.renderer, renderer, args.device)  # once the inputs are known to be good
     size = args.image_size
     hw = (size, size) if isinstance(size, int) else size
     dev = torch.device(args.device)
@@ -66,22 +183,23 @@ def cmd_render(args) -> int:
     tex = renderers.shading.shade_vertex_textures(tex, verts[None], faces, light_dir=(0.4, 1.0, 0.8))
     fv = renderers.face_vertices(cam.transform(verts[None]), faces)
     with torch.no_grad():
-        rgba = renderers.rasterize(fv, tex.clamp(0, 1), settings, renderer=args.renderer)[0]
+        rgba = renderers.rasterize(fv, tex.clamp(0, 1), settings, renderer=renderer)[0]
     img = (rgba[:3].permute(1, 2, 0).cpu().numpy().clip(0, 1) * 255).astype(np.uint8)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(img).save(args.out)
-    print(f"wrote {args.out} ({hw[0]}x{hw[1]}, {len(f)} faces, renderer {args.renderer})")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(img).save(out)
+    print(f"wrote {out} ({hw[0]}x{hw[1]}, {len(f)} faces, renderer {renderer})")
     return 0
 
 
 def cmd_gradcheck(args) -> int:
     import torch
 
+    import renderers
+
     from . import gradcheck
 
     names = [n.strip() for n in args.renderers.split(",") if n.strip()]
-    import renderers
-
     for n in names:
         renderers.get(n)  # clear error listing the available ones
     dtype = {"float64": torch.float64, "float32": torch.float32}[args.dtype]
@@ -99,51 +217,58 @@ def cmd_fit(args) -> int:
 
     cfg = FitConfig(target=args.target, renderer=args.renderer, views=args.views, steps=args.steps,
                     image_size=args.image_size, seed=args.seed, device=args.device)  # fmt: skip
-    summary = fit(cfg, args.out, resume=args.resume, progress=not args.quiet)
+    summary = fit(cfg, args.out, resume=args.resume, progress=not args.quiet, log=_log)
     print(json.dumps({k: summary[k] for k in ("iou", "iou_held_out_views", "seconds", "seconds_per_step")}, indent=2))
-    print(f"outputs in {args.out}: mesh.obj, fit.gif, fit.mp4, loss.png, summary.json")
+    print(f"outputs in {args.out}: {', '.join(summary['files'].values())}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vmr", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+    p = Parser(prog="vmr", description="vmr: differentiable soft rasterization and mesh reconstruction.",
+               epilog="vmr COMMAND --help shows the options of a command, each with its default.")  # fmt: skip
+    p.add_argument("--debug", action="store_true", help="print the traceback of errors too (or set VMR_DEBUG=1)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="CPU threads of torch and the warp backend (default: $OMP_NUM_THREADS, else the usable cores)")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    sp = sub.add_parser("info", help="versions, available renderers and devices")
+    sp = sub.add_parser("info", help="versions, available renderers and the devices that work")
     sp.set_defaults(func=cmd_info)
 
     sp = sub.add_parser("render", help="render a mesh file to a PNG with a default camera")
     sp.add_argument("mesh", help="any mesh file trimesh reads (OBJ, PLY, GLB, ...)")
-    sp.add_argument("--renderer", default="torch")
-    sp.add_argument("--image-size", type=_image_size, default=256, help="S or H,W")
-    sp.add_argument("--sigma", type=float, default=1e-5)
-    sp.add_argument("--azimuth", type=float, default=35.0, help="degrees")
-    sp.add_argument("--background", choices=("white", "black"), default="white")
-    sp.add_argument("--device", default="cpu")
-    sp.add_argument("--out", default="image.png")
+    sp.add_argument("--renderer", default="auto", help=AUTO_HELP)
+    sp.add_argument("--image-size", type=image_size, default=256, help="S or H,W in pixels")
+    sp.add_argument("--sigma", type=float, default=1e-5, help="edge softness (RasterSettings.sigma)")
+    sp.add_argument("--azimuth", type=float, default=35.0, help="camera azimuth in degrees")
+    sp.add_argument("--background", choices=("white", "black"), default="white", help="background colour")
+    sp.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
+    sp.add_argument("--out", default="image.png", help="PNG to write")
     sp.set_defaults(func=cmd_render)
+
+    from .gradcheck import MODES
 
     sp = sub.add_parser("gradcheck", help="compare backends' forward and gradients, and with finite differences")
     sp.add_argument("--renderers", default="torch", help="comma-separated backend names")
-    sp.add_argument("--mesh", default=None, help="mesh file (default: random triangle soup)")
-    sp.add_argument("--dtype", choices=("float64", "float32"), default="float64")
-    sp.add_argument("--image-size", type=int, default=24)
-    sp.add_argument("--modes", default=None, help="comma-separated subset of: " + ", ".join(
-        __import__("vmr.gradcheck", fromlist=["MODES"]).MODES))  # fmt: skip
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--json", default=None, help="also write the table as JSON")
+    sp.add_argument("--mesh", default=None, help="mesh file (default: a random triangle soup)")
+    sp.add_argument("--dtype", choices=("float64", "float32"), default="float64", help="dtype of the inputs")
+    sp.add_argument("--image-size", type=positive_int, default=24, help="side of the square image in pixels")
+    sp.add_argument("--modes", default=None, help="comma-separated subset of: " + ", ".join(MODES) + " (default: all)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the random inputs")
+    sp.add_argument("--json", default=None, help="also write the table as JSON to this file (default: no JSON)")
     sp.set_defaults(func=cmd_gradcheck)
 
     sp = sub.add_parser("fit", help="fit a deformed icosphere to renders of a target mesh")
     sp.add_argument("--target", default=None, help="mesh file (default: the built-in shape)")
-    sp.add_argument("--renderer", default="torch")
-    sp.add_argument("--views", type=int, default=8)
-    sp.add_argument("--steps", type=int, default=200)
-    sp.add_argument("--image-size", type=int, default=64)
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--device", default="cpu")
-    sp.add_argument("--out", default="outputs/fit")
-    sp.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    sp.add_argument("--renderer", default="auto", help=AUTO_HELP)
+    sp.add_argument("--views", type=positive_int, default=8, help="training cameras around the target")
+    sp.add_argument("--steps", type=positive_int, default=200, help="optimisation steps (more extend a --resume)")
+    sp.add_argument("--image-size", type=positive_int, default=64, help="side of the training images in pixels")
+    sp.add_argument("--seed", type=int, default=0, help="torch seed")
+    sp.add_argument("--device", default="cpu", help="torch device: cpu or cuda")
+    sp.add_argument("--out", default="outputs/fit", help="output folder")
+    sp.add_argument("--resume", action="store_true",
+                    help="continue OUT/checkpoint.pt (same settings; more --steps extend it); "
+                         "without one, say so and start at step 0")  # fmt: skip
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_fit)
 
@@ -164,6 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
         _missing(sub, "data", f"data tools unavailable: {exc}")
     else:
         add_data_commands(sub)
+    from .model.cli import add_model_commands
+
+    add_model_commands(sub)
     return p
 
 
@@ -172,9 +300,63 @@ def _missing(sub, name: str, why: str) -> None:
     sp.set_defaults(func=lambda args: (print(why, file=sys.stderr), 2)[1])
 
 
+# ---------------------------------------------------------------------------------------------
+# main
+
+
+def _new_dirs(out) -> list[Path]:
+    """The folders that writing ``out`` (a folder or a file path) may create: those of ``out`` and
+    its parents that do not exist now, deepest first."""
+    if not out:
+        return []
+    p = Path(out).absolute()
+    return [d for d in (p, *p.parents) if not d.exists()]
+
+
+def _remove_if_empty(dirs: list[Path]) -> None:
+    for d in dirs:  # deepest first, so a parent is empty once its new children are gone
+        try:
+            d.rmdir()
+        except OSError:  # not there, not a folder, or not empty: it keeps what the command wrote
+            pass
+
+
+def _command_name(args) -> str:
+    parts = ["vmr", getattr(args, "command", None), getattr(args, "data_command", None)]
+    return " ".join(p for p in parts if p)
+
+
+def _resume_hint(argv: list[str]) -> str:
+    return "vmr " + shlex.join(argv if "--resume" in argv else [*argv, "--resume"])
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    debug = args.debug or os.environ.get("VMR_DEBUG", "").strip() not in ("", "0")
+    prog = _command_name(args)
+    created = _new_dirs(getattr(args, "out", None))
+    try:
+        configure_threads(args.threads)
+        return int(args.func(args) or 0)
+    except Interrupted as exc:
+        _remove_if_empty(created)
+        hint = f"; resume with: {_resume_hint(argv)}" if exc.checkpoint is not None else ""
+        print(f"{prog}: {one_line(exc)}{hint}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        _remove_if_empty(created)
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except USER_ERRORS as exc:
+        _remove_if_empty(created)
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except BaseException:
+        _remove_if_empty(created)
+        raise
 
 
 if __name__ == "__main__":

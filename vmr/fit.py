@@ -1,18 +1,27 @@
 """``vmr fit``: deform an icosphere and learn its vertex colours to match renders of a target.
 
 The classic differentiable-rendering job: N cameras around the target, soft silhouettes and
-colours rendered by the chosen backend, losses (silhouette, colour, Laplacian, edge length),
-Adam. Writes the fitted mesh (OBJ with vertex colours), an animation of the optimisation (GIF and,
-where ffmpeg is available, MP4), a loss-curve PNG, a JSON summary with the final silhouette IoU,
-and a checkpoint to resume from.
+colours rendered by the chosen backend (``renderers.MeshRenderer``), losses (silhouette, colour,
+Laplacian, edge length), Adam. Writes the fitted mesh (OBJ with vertex colours, and its vertices
+as .npy), an animation of the optimisation (GIF and MP4), a loss-curve PNG, a JSON summary with
+the final silhouette IoU, and a checkpoint to resume from.
+
+:func:`fit` composes the parts: :func:`setup` (the fixed problem), :class:`State` (what the
+optimisation changes, saved in the checkpoint), :func:`train_step`, :func:`evaluate` and
+:func:`write_outputs`. Resume: ``fit(..., resume=True)`` continues ``out/checkpoint.pt`` when its
+settings equal the current ones except ``steps`` (a longer run extends it); without a checkpoint
+it says so and starts at step 0. Ctrl-C saves the checkpoint at the last whole step and raises
+:class:`FitInterrupted`.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,16 +29,27 @@ import torch
 
 import renderers
 from renderers import cameras as C
+from renderers.auto import AUTO, resolve
 
 from . import meshreg, shapes
+from .checkpoint import atomic_torch_save, atomic_write_text, check_config, interrupt_guard, load_checkpoint
+from .errors import CheckpointError, Interrupted
+from .eval import silhouette_iou
+from .io import read_mesh, write_obj
+
+CHECKPOINT = "checkpoint.pt"
+RESUMABLE = ("steps",)  # settings a resumed run may change (a longer run extends the checkpoint's)
+GREY = 0.7  # colour of a target mesh without colours
+FRAME_MS = 100  # GIF frame delay and 1 / MP4 frame rate
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Settings of one fit. ``target`` None means the built-in default shape."""
+    """Settings of one fit. ``target`` None means the built-in default shape; ``renderer`` "auto"
+    means the fastest backend available on ``device`` (``renderers.auto.fastest``)."""
 
     target: str | None = None
-    renderer: str = "torch"
+    renderer: str = AUTO
     views: int = 8
     steps: int = 200
     image_size: int = 64
@@ -50,36 +70,30 @@ class FitConfig:
 
     def __post_init__(self):
         for name in ("views", "steps", "image_size", "frames", "save_every", "eval_size"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"FitConfig.{name}={getattr(self, name)!r}: expected a positive integer")
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"FitConfig.{name}={v!r}: expected a positive integer")
         if not 0 <= self.subdivisions <= 6:
             raise ValueError(f"FitConfig.subdivisions={self.subdivisions!r}: expected 0..6")
+        if not isinstance(self.renderer, str):
+            raise TypeError(f"FitConfig.renderer={self.renderer!r}: expected a backend name or 'auto'")
+
+
+class FitInterrupted(Interrupted):
+    """Ctrl-C during :func:`fit`: ``checkpoint`` holds the state after ``step`` of ``steps`` whole steps."""
 
 
 def load_target(path: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Target mesh normalized to the unit sphere: verts (V, 3), faces (F, 3), vertex colours (V, 3)."""
+    """Target mesh normalised to the unit sphere: verts (V, 3) float32, faces (F, 3) int64,
+    vertex colours (V, 3) float32 in [0, 1] (grey where the file has none)."""
     if path is None:
         v, f, c = shapes.default_target()
     else:
-        import trimesh
-
-        p = Path(path)
-        if not p.exists():
-            raise FileNotFoundError(f"target mesh {str(p)!r} does not exist")
-        mesh = trimesh.load(p, force="mesh", process=False)
-        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise ValueError(f"target {str(p)!r} holds no triangle mesh")
-        v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int64)
-        try:
-            c = np.asarray(mesh.visual.to_color().vertex_colors, np.float32)[:, :3] / 255.0
-        except Exception:  # meshes whose visuals trimesh cannot convert get a neutral grey
-            c = np.full((len(v), 3), 0.7, np.float32)
-        if c.shape != (len(v), 3):
-            c = np.full((len(v), 3), 0.7, np.float32)
-    centre = (v.max(0) + v.min(0)) / 2
-    v = v - centre
-    v = v / np.linalg.norm(v, axis=1).max()
-    return v.astype(np.float32), f, c.astype(np.float32)
+        mesh = read_mesh(path)
+        v, f, c = mesh.verts, mesh.faces, mesh.colours
+        if c is None:
+            c = np.full((len(v), 3), GREY, np.float32)
+    return shapes.normalize_to_unit_sphere(v), f, np.asarray(c, np.float32)
 
 
 def make_cameras(n: int, image_size: int, device: str, distance: float = 3.2) -> C.PerspectiveCamera:
@@ -91,149 +105,289 @@ def make_cameras(n: int, image_size: int, device: str, distance: float = 3.2) ->
                                        (image_size, image_size))  # fmt: skip
 
 
-def render(verts, faces, colours, cams, settings, renderer):
-    """verts (V, 3), faces (F, 3), colours (V, 3), cams with batch N -> rgba (N, 4, H, W)."""
-    n = cams.K.shape[0]
-    p = cams.transform(verts.unsqueeze(0).expand(n, -1, -1))
-    fv = renderers.face_vertices(p, faces)
-    tex = renderers.face_vertices(colours.unsqueeze(0).expand(n, -1, -1), faces)
-    return renderers.rasterize(fv, tex, settings, renderer=renderer)
+def render(verts, faces, colours, cams, settings: renderers.RasterSettings, renderer: str) -> torch.Tensor:
+    """verts (V, 3), faces (F, 3), colours (V, 3), cameras of batch N -> rgba (N, 4, H, W) (one mesh, every view)."""
+    return renderers.MeshRenderer(settings, renderer=renderer)(verts[None], faces, colours[None], cams)
 
 
-def silhouette_iou(verts_a, faces_a, verts_b, faces_b, cams, size: int) -> float:
-    """Mean IoU of hard z-buffer silhouettes (pixel centres) of two meshes over the cameras."""
-    s = renderers.RasterSettings(image_size=size, double_sided=True)
-    masks = []
-    for v, f in ((verts_a, faces_a), (verts_b, faces_b)):
-        n = cams.K.shape[0]
-        fv = renderers.face_vertices(cams.transform(v.unsqueeze(0).expand(n, -1, -1)), f)
-        masks.append(renderers.zbuffer(fv.detach(), s)[1] >= 0)
-    inter = (masks[0] & masks[1]).flatten(1).sum(1).double()
-    union = (masks[0] | masks[1]).flatten(1).sum(1).double().clamp(min=1)
-    return float((inter / union).mean())
+# ---------------------------------------------------------------------------------------------
+# the parts
 
 
-def write_obj(path: Path, verts: np.ndarray, faces: np.ndarray, colours: np.ndarray) -> None:
-    """OBJ with per-vertex colours (``v x y z r g b``), read by trimesh, MeshLab and Blender."""
-    with open(path, "w") as fh:
-        fh.write("# written by vmr fit\n")
-        for (x, y, z), (r, g, b) in zip(verts, colours.clip(0, 1)):
-            fh.write(f"v {x:.6f} {y:.6f} {z:.6f} {r:.4f} {g:.4f} {b:.4f}\n")
-        for a, b, c in faces + 1:
-            fh.write(f"f {a} {b} {c}\n")
+@dataclass(frozen=True)
+class Problem:
+    """What stays fixed during a fit: target mesh (Vt, 3) / (Ft, 3) / colours (Vt, 3), the sphere
+    (V, 3) / (F, 3) and its edges (E, 2), N training cameras, the renderer and the target images
+    (N, 4, H, W)."""
+
+    target_verts: torch.Tensor
+    target_faces: torch.Tensor
+    target_colours: torch.Tensor
+    sphere_verts: torch.Tensor
+    sphere_faces: torch.Tensor
+    edges: torch.Tensor
+    cameras: C.PerspectiveCamera
+    renderer: renderers.MeshRenderer
+    target: torch.Tensor
 
 
-def _tile(rgba: torch.Tensor, views: list[int]) -> np.ndarray:
-    """rgba (N, 4, H, W) -> (H, len(views) * W, 3) uint8 image of the chosen views."""
-    img = rgba[views, :3].detach().clamp(0, 1).permute(2, 0, 3, 1).reshape(rgba.shape[2], -1, 3)
-    return (img.cpu().numpy() * 255).astype(np.uint8)
-
-
-def fit(cfg: FitConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
-    """Run the fit; returns the summary that is also written to ``out/summary.json``."""
-    from tqdm import tqdm
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    renderers.get(cfg.renderer, device=cfg.device)  # fail early, with the list of available backends
-    torch.manual_seed(cfg.seed)
+def setup(cfg: FitConfig) -> Problem:
+    """Load the target, build the sphere, cameras and renderer, render the targets (no gradient)."""
     dev = torch.device(cfg.device)
     tv, tf, tc = (torch.as_tensor(a, device=dev) for a in load_target(cfg.target))
     sv, sf = (torch.as_tensor(a, device=dev) for a in shapes.icosphere(cfg.subdivisions, radius=0.9))
-    edge_index = meshreg.edges(sf)
     cams = make_cameras(cfg.views, cfg.image_size, cfg.device)
     settings = renderers.RasterSettings(image_size=cfg.image_size, sigma=cfg.sigma, gamma=cfg.gamma,
                                         texture_type="vertex")  # fmt: skip
+    mr = renderers.MeshRenderer(settings, renderer=cfg.renderer)
     with torch.no_grad():
-        target = render(tv, tf, tc, cams, settings, cfg.renderer)
+        target = mr(tv[None], tf, tc[None], cams)
+    return Problem(tv, tf, tc, sv, sf, meshreg.edges(sf), cams, mr, target)
 
-    offsets = torch.zeros_like(sv, requires_grad=True)
-    colour_logits = torch.zeros_like(sv, requires_grad=True)
-    opt = torch.optim.Adam([{"params": [offsets], "lr": cfg.lr}, {"params": [colour_logits], "lr": cfg.colour_lr}])
-    history: list[dict] = []
-    frames: list[np.ndarray] = []
-    start = 0
-    ckpt_path = out / "checkpoint.pt"
-    if resume and ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location=dev, weights_only=False)
-        if ck["config"] != asdict(cfg):
-            raise ValueError(f"{ckpt_path} was written by a different configuration; remove it or drop --resume")
+
+@dataclass
+class State:
+    """What the optimisation changes: vertex offsets (V, 3), colour logits (V, 3), Adam, the number
+    of whole steps done, the per-step loss records and the animation frames (each (2H, k W, 3)
+    uint8: target row over fit row, k views) with the step each shows."""
+
+    offsets: torch.Tensor
+    colour_logits: torch.Tensor
+    optimizer: torch.optim.Optimizer
+    step: int = 0
+    history: list[dict] = field(default_factory=list)
+    frames: list[torch.Tensor] = field(default_factory=list)
+    frame_steps: list[int] = field(default_factory=list)
+
+    @staticmethod
+    def new(problem: Problem, cfg: FitConfig) -> State:
+        offsets = torch.zeros_like(problem.sphere_verts, requires_grad=True)
+        logits = torch.zeros_like(problem.sphere_verts, requires_grad=True)
+        opt = torch.optim.Adam([{"params": [offsets], "lr": cfg.lr}, {"params": [logits], "lr": cfg.colour_lr}])
+        return State(offsets, logits, opt)
+
+    def verts(self, problem: Problem) -> torch.Tensor:
+        return problem.sphere_verts + self.offsets
+
+    def colours(self) -> torch.Tensor:
+        return torch.sigmoid(self.colour_logits)
+
+    def to_checkpoint(self, cfg: FitConfig) -> dict:
+        return dict(config=asdict(cfg), step=self.step, offsets=self.offsets.detach(),
+                    colour_logits=self.colour_logits.detach(), optimizer=self.optimizer.state_dict(),
+                    history=self.history, frames=self.frames, frame_steps=self.frame_steps)  # fmt: skip
+
+    def load_checkpoint(self, ck: dict) -> None:
         with torch.no_grad():
-            offsets.copy_(ck["offsets"])
-            colour_logits.copy_(ck["colour_logits"])
-        opt.load_state_dict(ck["optimizer"])
-        history, frames, start = ck["history"], ck["frames"], ck["step"]
+            self.offsets.copy_(ck["offsets"])
+            self.colour_logits.copy_(ck["colour_logits"])
+        self.optimizer.load_state_dict(ck["optimizer"])
+        self.step, self.history = int(ck["step"]), list(ck["history"])
+        self.frames, self.frame_steps = list(ck["frames"]), list(ck["frame_steps"])
+
+
+def train_step(problem: Problem, state: State, cfg: FitConfig) -> tuple[dict, torch.Tensor]:
+    """One Adam step on all views; returns the loss record and the rendered images (N, 4, H, W)."""
+    verts = state.verts(problem)
+    img = problem.renderer(verts[None], problem.sphere_faces, state.colours()[None], problem.cameras)
+    l_sil = (img[:, 3] - problem.target[:, 3]).square().mean()
+    l_rgb = (img[:, :3] - problem.target[:, :3]).abs().mean()
+    l_lap = meshreg.laplacian_loss(verts[None], problem.edges)
+    l_edge = meshreg.edge_length_loss(verts[None], problem.edges)
+    loss = cfg.w_silhouette * l_sil + cfg.w_rgb * l_rgb + cfg.w_laplacian * l_lap + cfg.w_edge * l_edge
+    state.optimizer.zero_grad()
+    loss.backward()
+    state.optimizer.step()
+    rec = dict(step=state.step, loss=loss.item(), silhouette=l_sil.item(), rgb=l_rgb.item(),
+               laplacian=l_lap.item(), edge=l_edge.item())  # fmt: skip
+    return rec, img.detach()
+
+
+def _tile(rgba: torch.Tensor, views: list[int]) -> torch.Tensor:
+    """rgba (N, 4, H, W) -> (H, len(views) * W, 3) uint8 image of the chosen views side by side."""
+    img = rgba[views, :3].clamp(0, 1).permute(2, 0, 3, 1).reshape(rgba.shape[2], -1, 3)
+    return (img * 255).to(torch.uint8).cpu()
+
+
+def evaluate(problem: Problem, state: State, cfg: FitConfig) -> dict:
+    """Mean hard-silhouette IoU of fit and target at ``eval_size`` over the training views and
+    over ``views + 5`` cameras at other azimuths."""
+    verts = state.verts(problem).detach()
+    out = {}
+    for key, n in (("iou", cfg.views), ("iou_held_out_views", cfg.views + 5)):
+        cams = make_cameras(n, cfg.eval_size, cfg.device)
+        iou = silhouette_iou(verts, problem.sphere_faces, problem.target_verts, problem.target_faces, cams,
+                             cfg.eval_size, renderer=cfg.renderer)  # fmt: skip
+        out[key] = float(iou.mean())
+    return out
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _resume(state: State, path: Path, cfg: FitConfig, log: Callable[[str], None]) -> None:
+    if not path.exists():
+        log(f"resume: no checkpoint at {path}; starting at step 0")
+        return
+    ck = load_checkpoint(path, map_location=cfg.device)
+    check_config(ck.get("config", {}), asdict(cfg), RESUMABLE, source=str(path))
+    if int(ck["step"]) > cfg.steps:
+        raise CheckpointError(f"{path} is at step {ck['step']}, beyond steps={cfg.steps}; ask for {ck['step']} "
+                              "steps or more to resume it")  # fmt: skip
+    state.load_checkpoint(ck)
+    log(f"resuming {path} at step {state.step} of {cfg.steps}")
+
+
+def _train(problem: Problem, state: State, cfg: FitConfig, ckpt: Path, progress: bool,
+           callback: Callable[[int, dict], None] | None) -> float:  # fmt: skip
+    """Run steps ``state.step .. cfg.steps - 1``; returns the seconds they took."""
+    from tqdm import tqdm
 
     views_shown = list(range(0, cfg.views, max(1, cfg.views // 3)))[:3]
+    target_row = _tile(problem.target, views_shown)
     frame_every = max(1, cfg.steps // cfg.frames)
     t0 = time.perf_counter()
-    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc=f"fit[{cfg.renderer}]",
-               disable=not progress, dynamic_ncols=True)  # fmt: skip
-    for step in bar:
-        verts = sv + offsets
-        colours = torch.sigmoid(colour_logits)
-        img = render(verts, sf, colours, cams, settings, cfg.renderer)
-        l_sil = (img[:, 3] - target[:, 3]).square().mean()
-        l_rgb = (img[:, :3] - target[:, :3]).abs().mean()
-        l_lap = meshreg.laplacian_loss(verts[None], edge_index)
-        l_edge = meshreg.edge_length_loss(verts[None], edge_index)
-        loss = cfg.w_silhouette * l_sil + cfg.w_rgb * l_rgb + cfg.w_laplacian * l_lap + cfg.w_edge * l_edge
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        rec = dict(step=step, loss=loss.item(), silhouette=l_sil.item(), rgb=l_rgb.item(),
-                   laplacian=l_lap.item(), edge=l_edge.item())  # fmt: skip
-        history.append(rec)
-        bar.set_postfix(loss=f"{rec['loss']:.4f}", sil=f"{rec['silhouette']:.4f}", rgb=f"{rec['rgb']:.4f}")
-        if step % frame_every == 0 or step == cfg.steps - 1:
-            frames.append(np.concatenate((_tile(target, views_shown), _tile(img, views_shown)), 0))
-        if (step + 1) % cfg.save_every == 0 or step == cfg.steps - 1:
-            torch.save(dict(config=asdict(cfg), step=step + 1, offsets=offsets.detach(),
-                            colour_logits=colour_logits.detach(), optimizer=opt.state_dict(), history=history,
-                            frames=frames), ckpt_path)  # fmt: skip
-    elapsed = time.perf_counter() - t0
+    bar = tqdm(total=cfg.steps, initial=state.step, desc=f"fit[{cfg.renderer}]", disable=not progress,
+               dynamic_ncols=True)  # fmt: skip
+    with interrupt_guard() as guard:
+        try:
+            while state.step < cfg.steps:
+                rec, img = train_step(problem, state, cfg)
+                state.history.append(rec)
+                if state.step % frame_every == 0 or state.step == cfg.steps - 1:
+                    state.frames.append(torch.cat((target_row, _tile(img, views_shown)), 0))
+                    state.frame_steps.append(state.step)
+                state.step += 1  # the state is now that after `step` whole steps
+                bar.update(1)
+                bar.set_postfix(loss=f"{rec['loss']:.4f}", sil=f"{rec['silhouette']:.4f}", rgb=f"{rec['rgb']:.4f}")
+                if state.step % cfg.save_every == 0 or state.step == cfg.steps:
+                    atomic_torch_save(state.to_checkpoint(cfg), ckpt)
+                if callback is not None:
+                    callback(state.step, rec)
+                guard.check()
+        except KeyboardInterrupt:
+            bar.close()
+            if guard.forced:  # a second Ctrl-C may have landed mid-update: keep the last whole checkpoint
+                saved = ckpt if ckpt.exists() else None
+                raise FitInterrupted(f"interrupted at step {state.step} of {cfg.steps}; "
+                                     + (f"last checkpoint {saved}" if saved else "no checkpoint saved"),
+                                     saved, state.step, cfg.steps) from None  # fmt: skip
+            atomic_torch_save(state.to_checkpoint(cfg), ckpt)
+            raise FitInterrupted(f"interrupted at step {state.step} of {cfg.steps}; checkpoint saved to {ckpt}",
+                                 ckpt, state.step, cfg.steps) from None  # fmt: skip
+    bar.close()
+    return time.perf_counter() - t0
 
-    with torch.no_grad():
-        verts = (sv + offsets).detach()
-        colours = torch.sigmoid(colour_logits).detach()
-        eval_cams = make_cameras(cfg.views, cfg.eval_size, cfg.device)
-        held_out = make_cameras(cfg.views + 5, cfg.eval_size, cfg.device)  # other azimuths than training
-        iou = silhouette_iou(verts, sf, tv, tf, eval_cams, cfg.eval_size)
-        iou_held = silhouette_iou(verts, sf, tv, tf, held_out, cfg.eval_size)
-    write_obj(out / "mesh.obj", verts.cpu().numpy(), sf.cpu().numpy(), colours.cpu().numpy())
-    np.save(out / "vertices.npy", verts.cpu().numpy())
-    _write_animation(out, frames)
-    _plot_losses(out / "loss.png", history)
-    summary = dict(
-        config=asdict(cfg),
-        iou=iou,
-        iou_held_out_views=iou_held,
-        final_loss=history[-1] if history else None,
-        steps_run=cfg.steps - start,
-        seconds=elapsed,
-        seconds_per_step=elapsed / max(1, cfg.steps - start),
-        mesh_radius=float(verts.norm(dim=-1).max()),
-        files=dict(mesh="mesh.obj", animation="fit.gif", loss_curve="loss.png", checkpoint="checkpoint.pt"),
-        available_renderers=renderers.available(),
-    )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+def fit(cfg: FitConfig, out: str | Path, resume: bool = False, progress: bool = True,
+        callback: Callable[[int, dict], None] | None = None, log: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+    """Run the fit; returns the summary that is also written to ``out/summary.json``.
+
+    Args:
+        cfg: the settings; ``cfg.renderer`` "auto" is resolved first (the summary names the backend).
+        out: output folder, created when the first file is written.
+        resume: continue ``out/checkpoint.pt`` (see the module docstring).
+        progress: show a progress bar (stderr).
+        callback: called as ``callback(steps_done, loss_record)`` after every step.
+        log: where one-line notices go (default: stderr).
+
+    Raises:
+        FitInterrupted: Ctrl-C (or ``KeyboardInterrupt`` from ``callback``); the checkpoint is saved.
+        CheckpointError: ``resume`` with a checkpoint of other settings (each one named) or unreadable.
+    """
+    log = log or _stderr
+    asked, cfg = cfg.renderer, replace(cfg, renderer=resolve(cfg.renderer, cfg.device))
+    torch.manual_seed(cfg.seed)
+    out = Path(out)
+    problem = setup(cfg)
+    if asked == AUTO:  # announced once the inputs are known to be good
+        log(f"renderer: {cfg.renderer} (auto: the fastest available on {cfg.device})")
+    state = State.new(problem, cfg)
+    ckpt = out / CHECKPOINT
+    if resume:
+        _resume(state, ckpt, cfg, log)
+    start = state.step
+    elapsed = _train(problem, state, cfg, ckpt, progress, callback)
+    summary = dict(config=asdict(cfg), **evaluate(problem, state, cfg),
+                   final_loss=state.history[-1] if state.history else None, steps_run=cfg.steps - start,
+                   seconds=elapsed, seconds_per_step=elapsed / max(1, cfg.steps - start),
+                   mesh_radius=float(state.verts(problem).detach().norm(dim=-1).max()),
+                   available_renderers=renderers.available())  # fmt: skip
+    summary["files"] = write_outputs(out, problem, state, summary, log)
     return summary
 
 
-def _write_animation(out: Path, frames: list[np.ndarray]) -> None:
+# ---------------------------------------------------------------------------------------------
+# outputs
+
+
+def write_outputs(out: Path, problem: Problem, state: State, summary: dict, log: Callable[[str], None]) -> dict:
+    """Write every output of a fit into ``out``; returns {role: file name} of exactly the files
+    written (``summary.json``, which holds this dict, included; the checkpoint is written by the
+    training loop)."""
+    out.mkdir(parents=True, exist_ok=True)
+    verts = state.verts(problem).detach().cpu().numpy()
+    files = {}
+    files["mesh"] = write_obj(out / "mesh.obj", verts, problem.sphere_faces.cpu().numpy(),
+                              state.colours().detach().cpu().numpy()).name  # fmt: skip
+    np.save(out / "vertices.npy", verts)
+    files["vertices"] = "vertices.npy"
+    frames = [_label_frame(f.numpy(), s, summary["config"]["steps"]) for f, s in zip(state.frames, state.frame_steps)]
+    if frames:
+        files["animation"] = _write_gif(out / "fit.gif", frames).name
+        mp4 = _write_mp4(out / "fit.mp4", frames, log)
+        if mp4 is not None:
+            files["video"] = mp4.name
+    files["loss_curve"] = _plot_losses(out / "loss.png", state.history).name
+    if (out / CHECKPOINT).exists():
+        files["checkpoint"] = CHECKPOINT
+    files["summary"] = "summary.json"
+    atomic_write_text(out / "summary.json", json.dumps({**summary, "files": files}, indent=2))
+    return files
+
+
+def _label_frame(frame: np.ndarray, step: int, steps: int) -> np.ndarray:
+    """(2H, W, 3) frame (target row over fit row) -> (2H + 14, W + 48, 3) with the rows labelled
+    "target" and "fit" in a left margin and "step s / S" below."""
+    from PIL import Image, ImageDraw
+
+    h2, w, _ = frame.shape
+    margin, caption = 48, 14
+    canvas = Image.new("RGB", (w + margin, h2 + caption), (255, 255, 255))
+    canvas.paste(Image.fromarray(frame), (margin, 0))
+    draw = ImageDraw.Draw(canvas)
+    for row, label in enumerate(("target", "fit")):
+        draw.text((3, row * h2 // 2 + h2 // 4 - 6), label, fill=(0, 0, 0))
+    draw.text((margin + 2, h2 + 1), f"step {step + 1} / {steps}", fill=(0, 0, 0))
+    return np.asarray(canvas)
+
+
+def _write_gif(path: Path, frames: list[np.ndarray]) -> Path:
+    """Looping GIF, ``FRAME_MS`` per frame (PIL's duration is in milliseconds)."""
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=FRAME_MS, loop=0)
+    return path
+
+
+def _write_mp4(path: Path, frames: list[np.ndarray], log: Callable[[str], None]) -> Path | None:
+    """H.264 MP4 at 1000 / ``FRAME_MS`` fps (frames doubled in size, padded to even sides), or None
+    with a notice when imageio has no ffmpeg."""
     import imageio.v2 as imageio
 
-    if not frames:
-        return
-    imageio.mimsave(out / "fit.gif", frames, duration=0.1, loop=0)
+    big = [np.kron(f, np.ones((2, 2, 1), dtype=np.uint8)) for f in frames]  # even sides for H.264
     try:
-        big = [np.kron(f, np.ones((2, 2, 1), dtype=np.uint8)) for f in frames]  # even sizes for H.264
-        imageio.mimsave(out / "fit.mp4", big, fps=10, macro_block_size=1)
-    except Exception as exc:  # no ffmpeg: the GIF is still there
-        (out / "fit.mp4.txt").write_text(f"MP4 not written: {exc}\n")
+        imageio.mimsave(path, big, fps=1000 / FRAME_MS, macro_block_size=1)
+    except (ImportError, RuntimeError, OSError) as exc:  # no ffmpeg backend: the GIF has the same frames
+        path.unlink(missing_ok=True)
+        log(f"fit.mp4 not written ({type(exc).__name__}: {exc}); fit.gif has the same frames")
+        return None
+    return path
 
 
-def _plot_losses(path: Path, history: list[dict]) -> None:
+def _plot_losses(path: Path, history: list[dict]) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -251,3 +405,4 @@ def _plot_losses(path: Path, history: list[dict]) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+    return path

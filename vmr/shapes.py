@@ -33,3 +33,14 @@ def icosphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[np.ndarray, n
     """trimesh's icosphere: verts (V, 3) float32, faces (F, 3) int64, CCW outward."""
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return np.asarray(m.vertices, dtype=np.float32), np.asarray(m.faces, dtype=np.int64)
+
+
+def normalize_to_unit_sphere(verts: np.ndarray) -> np.ndarray:
+    """verts (V, 3) -> (V, 3) float32: the bounding box's centre moved to the origin and the farthest
+    vertex to distance 1. Concretely, ``out = (verts - c) / max_i |verts_i - c|`` with c the box centre."""
+    v = np.asarray(verts, dtype=np.float64)
+    v = v - (v.max(0) + v.min(0)) / 2
+    radius = np.linalg.norm(v, axis=1).max()
+    if not radius > 0:
+        raise ValueError(f"verts: all {len(v)} vertices coincide; the mesh has no extent to normalise")
+    return (v / radius).astype(np.float32)

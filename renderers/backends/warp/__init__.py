@@ -23,7 +23,10 @@ def _load():
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
-    wp.init()
+    from ..._native import drop_native_stderr_lines
+
+    with drop_native_stderr_lines("Could not find or load the NVIDIA CUDA driver"):  # no GPU: CUDA is not asked for
+        wp.init()
     from .backend import WarpRenderer
 
     return WarpRenderer()
