@@ -1,7 +1,8 @@
-"""vmr evaluate: metrics per group and asset, agreement with training validation, dV zeroed, PCK rule, CLI and errors."""
+"""vmr evaluate: metrics per group and asset, agreement with validation, dV zeroed, PCK rule, CLI, errors."""
 
 import argparse
 import copy
+import dataclasses
 import json
 
 import numpy as np
@@ -49,8 +50,9 @@ def _run(argv, capsys):
 
 def test_cli_table_and_json(setup, capsys):
     out = setup["root"] / "result.json"
-    rc, cap = _run(["--checkpoint", setup["path"], "--data", setup["data"], "--split", "all", "--json", out,
-                    "--renderer", "torch", "--chamfer-every", "2", "--chamfer-points", "500", "--quiet"], capsys)  # fmt: skip
+    argv = ["--checkpoint", setup["path"], "--data", setup["data"], "--split", "all", "--json", out,
+            "--renderer", "torch", "--chamfer-every", "2", "--chamfer-points", "500", "--quiet"]  # fmt: skip
+    rc, cap = _run(argv, capsys)
     assert rc == 0, cap.err
     assert "mask IoU" in cap.out and HELD_OUT in cap.out and "held_out" in cap.out
     res = json.loads(out.read_text())
@@ -92,9 +94,9 @@ def test_zero_dv_is_the_model_without_deformation(setup):
     with torch.no_grad():
         flat.net.deform.linear.weight.zero_()
         flat.net.deform.linear.bias.zero_()
-    cfg = EvaluateConfig(split="all", renderer="torch", chamfer_every=6, chamfer=ChamferProtocol(num_points=400,
-                                                                                                  yaw_starts=1))  # fmt: skip
-    zero = evaluate(bent, setup["data"], EvaluateConfig(**{**cfg.__dict__, "zero_dv": True}), progress=False)
+    cfg = EvaluateConfig(split="all", renderer="torch", chamfer_every=6,
+                         chamfer=ChamferProtocol(num_points=400, yaw_starts=1))  # fmt: skip
+    zero = evaluate(bent, setup["data"], dataclasses.replace(cfg, zero_dv=True), progress=False)
     plain = evaluate(flat, setup["data"], cfg, progress=False)
     full = evaluate(bent, setup["data"], cfg, progress=False)
     assert zero["variant"] == "zero_dv" and full["variant"] == "full"

@@ -23,6 +23,7 @@ from vmr.model.predict import (
     paste_render,
     read_inputs,
     resolve_model_path,
+    side_camera,
     unique_stems,
     uv_texture,
 )
@@ -224,3 +225,13 @@ def test_bad_arguments():
         read_inputs(["x.png"], masks=["m.png"], boxes=["0,0,1,1"])
     with pytest.raises(ValueError, match="overlay_opacity"):
         PredictConfig(overlay_opacity=2.0)
+
+
+def test_side_camera_shows_the_left_side_head_to_the_left():
+    verts = torch.tensor([[[0.0, 0.0, 2.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.5, 0.0]]])
+    cam = side_camera(verts, z_offset=10.0, fill=0.85)
+    p = cam.transform(verts)[0]
+    assert p[0, 0] < p[1, 0]  # the head (+z) is left of the tail
+    assert p[2, 2] < p[3, 2]  # the left side (+x) is nearer the viewer
+    assert float(p[:, 0].max() - p[:, 0].min()) == pytest.approx(2 * 0.85, abs=1e-5)  # the longer side fills 85 %
+    assert float(p[:, 0].max() + p[:, 0].min()) == pytest.approx(0.0, abs=1e-5)  # centred

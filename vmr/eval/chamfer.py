@@ -141,7 +141,8 @@ def _yaw(angle: float) -> np.ndarray:
     return m
 
 
-def align_icp(source: np.ndarray, target: np.ndarray, protocol: ChamferProtocol) -> tuple[np.ndarray, np.ndarray, float]:
+def align_icp(source: np.ndarray, target: np.ndarray,
+              protocol: ChamferProtocol) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
     """Rigid ICP of source (N, 3) onto target (M, 3) from each yaw start -> (transform (4, 4),
     transformed source (N, 3), cost), the start of lowest final cost (step 3 of the protocol)."""
     best = None

@@ -13,9 +13,10 @@ resampled to S x S (the model's input size: ``--image-size``, else the model fil
 Per image (file stem N, made unique when two inputs share one), in ``--out``:
 
 - ``N.mesh.obj`` + ``N.mesh.mtl`` + ``N.mesh.png`` (:func:`vmr.io.mesh.write_textured_obj`): the
-  mesh in the canonical frame (+y up, head toward +z), texture coordinates of :func:`vmr.model.uv.export_uvs` (OBJ: origin bottom left), and the
-  UV texture image: the input crop sampled by the predicted texture flow at every pixel centre of
-  the full UV grid (row 0 is the +y pole, the left and right edges the seam at the back);
+  mesh in the canonical frame (+y up, head toward +z), texture coordinates of
+  :func:`vmr.model.uv.export_uvs` (OBJ: origin bottom left), and the UV texture image: the input
+  crop sampled by the predicted texture flow at every pixel centre of the full UV grid (row 0 is
+  the +y pole, the left and right edges the seam at the back);
 - ``N.mesh.glb``: the same textured mesh as binary glTF (:func:`vmr.io.mesh.write_glb`: vertices
   split on the seam; TEXCOORD_0 origin top left, which trimesh writes from the OBJ coordinates);
 - ``N.overlay.png``: the input at full size with the mesh rendered by the predicted camera,
