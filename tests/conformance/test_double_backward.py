@@ -18,6 +18,7 @@ MODES = [
     dict(texture_type="vertex"),
     dict(dist_mode="barycentric", alpha_mode="sum"),
     dict(rgb_mode="hard", texture_type="vertex", double_sided=True),
+    dict(chunk_mb=1e-4),  # the torch backend in several checkpointed chunks
 ]
 
 
