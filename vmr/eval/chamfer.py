@@ -12,9 +12,11 @@ Protocol (:class:`ChamferProtocol`; every number below is one of its fields):
    truth, so that two copies of one mesh are two independent samplings and the result shows the
    sampling floor, about 0.01 extent at 10k points, instead of an exact 0).
 3. Align the predicted points to the ground-truth points by rigid ICP (``trimesh.registration.icp``:
-   rotation and translation, no scale, no reflection; at most ``icp_iterations`` iterations),
-   started from each of ``yaw_starts`` rotations about +y (k * 360 / yaw_starts degrees, the
-   canonical up axis of both meshes), keeping the start with the lowest ICP cost. ``icp=False``
+   rotation and translation, no scale, no reflection), from each of ``yaw_starts`` rotations about
+   +y (k * 360 / yaw_starts degrees, the canonical up axis of both meshes) for
+   ``start_iterations`` iterations, then the start of lowest ICP cost (mean squared residual)
+   continued for at most ``icp_iterations`` iterations, until the cost changes by less than
+   ``icp_tolerance``. ``icp=False``
    skips this step (the meshes are compared as normalised).
 4. Distances: ``pred_to_gt`` = mean over predicted points of the Euclidean distance to the nearest
    ground-truth point; ``gt_to_pred`` the reverse; ``symmetric`` = (pred_to_gt + gt_to_pred) / 2.
@@ -37,8 +39,9 @@ class ChamferProtocol:
 
     num_points: points sampled on each surface. extent: the normalised meshes' size (twice their
     RMS surface radius). seed: sampling seed of the prediction (the ground truth uses seed + 1).
-    icp: align by rigid ICP. icp_iterations / icp_tolerance: ICP's iteration cap and its stop on
-    the change of cost. yaw_starts: ICP starts, rotations about +y spread evenly (1 = identity only).
+    icp: align by rigid ICP. yaw_starts: ICP starts, rotations about +y spread evenly (1 = identity
+    only), each run ``start_iterations``; icp_iterations / icp_tolerance: the best start's
+    iteration cap and ICP's stop on the change of cost.
     """
 
     num_points: int = 10_000
@@ -46,11 +49,12 @@ class ChamferProtocol:
     seed: int = 0
     icp: bool = True
     icp_iterations: int = 50
+    start_iterations: int = 8
     icp_tolerance: float = 1e-7
     yaw_starts: int = 4
 
     def __post_init__(self):
-        for name in ("num_points", "icp_iterations", "yaw_starts"):
+        for name in ("num_points", "icp_iterations", "start_iterations", "yaw_starts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"ChamferProtocol.{name}={v!r}: expected a positive integer")
@@ -141,18 +145,23 @@ def _yaw(angle: float) -> np.ndarray:
     return m
 
 
+def _icp(source: np.ndarray, target: np.ndarray, initial: np.ndarray, iterations: int, tolerance: float):
+    matrix, moved, cost = trimesh.registration.icp(source, target, initial=initial, threshold=tolerance,
+                                                   max_iterations=iterations, reflection=False, translation=True,
+                                                   scale=False)  # fmt: skip
+    return np.asarray(matrix), np.asarray(moved), float(cost)
+
+
 def align_icp(source: np.ndarray, target: np.ndarray,
               protocol: ChamferProtocol) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
-    """Rigid ICP of source (N, 3) onto target (M, 3) from each yaw start -> (transform (4, 4),
-    transformed source (N, 3), cost), the start of lowest final cost (step 3 of the protocol)."""
-    best = None
-    for k in range(protocol.yaw_starts):
-        matrix, moved, cost = trimesh.registration.icp(
-            source, target, initial=_yaw(2 * math.pi * k / protocol.yaw_starts), threshold=protocol.icp_tolerance,
-            max_iterations=protocol.icp_iterations, reflection=False, translation=True, scale=False)  # fmt: skip
-        if best is None or cost < best[2]:
-            best = (np.asarray(matrix), np.asarray(moved), float(cost))
-    return best
+    """Rigid ICP of source (N, 3) onto target (M, 3) -> (transform (4, 4), transformed source (N, 3),
+    cost) (step 3 of the protocol): ``start_iterations`` from each yaw start, then the start of
+    lowest cost continued to convergence (at most ``icp_iterations`` more)."""
+    starts = [_icp(source, target, _yaw(2 * math.pi * k / protocol.yaw_starts),
+                   min(protocol.start_iterations, protocol.icp_iterations), protocol.icp_tolerance)
+              for k in range(protocol.yaw_starts)]  # fmt: skip
+    best = min(starts, key=lambda r: r[2])
+    return _icp(source, target, best[0], protocol.icp_iterations, protocol.icp_tolerance)
 
 
 def nearest_distances(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
