@@ -27,7 +27,7 @@ def _nondet_tol(backend) -> float:
     return 0.0 if DEVICE.type in renderers.get(backend).deterministic else 1e-12
 
 
-def _function(backend, settings, upstream_seed=3):
+def _function(backend, settings):
     def f(fv, tex):
         return rasterize(fv, tex, settings, renderer=backend)
 
