@@ -12,6 +12,7 @@ Modules, by concern (each imports only those above it):
 - ``passes``: the per-pixel passes (alpha, softmax, z-buffer) of the forward;
 - ``backward``: the hand-written backward of the common modes;
 - ``renderer``: the torch <-> Dr.Jit glue (the Renderer and its autograd Function).
+- ``llvm``: the project's libLLVM finder and probe (``renderers.llvm``), as the loader uses it.
 """
 
 from __future__ import annotations
