@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.model.tiny import TINY_IMAGE_SIZE, tiny_model
+from tests.model.tiny import TINY_IMAGE_SIZE, run_vmr, tiny_model
 from vmr.data import CollectionConfig, write_collection
 from vmr.eval.chamfer import ChamferProtocol
 from vmr.model.evaluate import EvaluateConfig, ImageScore, add_evaluate_command, evaluate, summarize
@@ -126,13 +126,15 @@ def test_pck_rule_and_group_summary():
     assert scores[1].to_dict(0.1)["keypoints_correct"] == 1
 
 
-def test_errors_are_one_line(setup, tmp_path, capsys):
+def test_errors_are_one_line(setup, tmp_path, capsys, monkeypatch):
     cases = [
         (["--checkpoint", tmp_path / "none.pt", "--data", setup["data"]], "none.pt: no such file"),
         (["--checkpoint", setup["path"], "--data", tmp_path], "no index.json"),
         (["--checkpoint", setup["path"], "--data", setup["data"], "--batch-size", "0"], "batch_size"),
     ]
     for argv, message in cases:
-        rc, cap = _run([*argv, "--renderer", "torch", "--quiet"], capsys)
+        capsys.readouterr()
+        rc = run_vmr(["evaluate", *argv, "--renderer", "torch", "--quiet"], add_evaluate_command, monkeypatch)
+        cap = capsys.readouterr()
         assert rc == 2 and cap.err.count("\n") == 1 and cap.err.startswith("vmr evaluate: error:"), cap.err
         assert message in cap.err, cap.err

@@ -10,7 +10,7 @@ import torch
 import trimesh
 
 from renderers.cameras import WeakPerspectiveCamera
-from tests.model.tiny import TINY_IMAGE_SIZE, write_tiny_model
+from tests.model.tiny import TINY_IMAGE_SIZE, run_vmr, write_tiny_model
 from vmr.data.crop import CropRecord, ndc_to_crop_pixels, record_for_bbox, record_for_mask
 from vmr.model.predict import (
     InputImage,
@@ -183,7 +183,7 @@ def test_unique_stems():
     assert unique_stems(["a/x.png", "b/x.jpg", "y.png", "c/x.png"]) == ["x", "x_1", "y", "x_2"]
 
 
-def test_errors_are_one_line(files, tmp_path, capsys):
+def test_errors_are_one_line(files, tmp_path, capsys, monkeypatch):
     model, image, mask = files["model"], files["image"], files["mask"]
     bad = tmp_path / "broken.png"
     bad.write_bytes(b"not an image")
@@ -199,7 +199,8 @@ def test_errors_are_one_line(files, tmp_path, capsys):
     ]
     for argv, message in cases:
         capsys.readouterr()
-        assert _run([*argv, "--out", tmp_path / "o", "--renderer", "torch"]) == 2
+        assert run_vmr(["predict", *argv, "--out", tmp_path / "o", "--renderer", "torch"], add_predict_command,
+                       monkeypatch) == 2  # fmt: skip
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("vmr predict: error:") and message in err, err
     assert not (tmp_path / "o").exists()  # inputs are checked before anything is written

@@ -34,7 +34,6 @@ import argparse
 import dataclasses
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from renderers.auto import resolve
 from vmr.data import RenderedCollection
 from vmr.eval.chamfer import ChamferProtocol, chamfer_distance
 from vmr.eval.iou import mask_iou
@@ -202,7 +202,7 @@ def evaluate(model: CategoryModel, data, config: EvaluateConfig | None = None, p
     size = int(first["image"].shape[-1])
     device = torch.device(config.device)
     model = model.to(device).eval()
-    objective = Objective(ObjectiveConfig(renderer=config.renderer), model, size, device)
+    objective = Objective(ObjectiveConfig(renderer=resolve(config.renderer, device)), model, size, device)
     scores: list[ImageScore] = []
     t0 = time.time()
     every = config.chamfer_every
@@ -288,24 +288,19 @@ def add_evaluate_command(sub) -> argparse.ArgumentParser:
 
 
 def cmd_evaluate(args) -> int:
-    from vmr.errors import USER_ERRORS, one_line
-
+    """Bad input raises ValueError / FileNotFoundError with a one-line message (``vmr.cli.main``
+    prints it as ``vmr evaluate: error: ...`` and exits 2)."""
     from .predict import load_predictor_model
 
-    try:
-        path = Path(args.checkpoint)
-        if not path.is_file():
-            raise FileNotFoundError(f"--checkpoint {args.checkpoint}: no such file")
-        config = EvaluateConfig(split=args.split, renderer=args.renderer, device=args.device, zero_dv=args.zero_dv,
-                                batch_size=args.batch_size, max_images=args.max_images,
-                                chamfer_every=args.chamfer_every,
-                                chamfer=ChamferProtocol(num_points=args.chamfer_points))  # fmt: skip
-        RenderedCollection(args.data, split=config.split)  # a bad --data fails before the model loads
-        model = load_predictor_model(path, config.device)
-        result = evaluate(model, args.data, config, progress=not args.quiet)
-    except USER_ERRORS as exc:
-        print(f"vmr evaluate: error: {one_line(exc)}", file=sys.stderr)
-        return 2
+    path = Path(args.checkpoint)
+    if not path.is_file():
+        raise FileNotFoundError(f"--checkpoint {args.checkpoint}: no such file")
+    config = EvaluateConfig(split=args.split, renderer=args.renderer, device=args.device, zero_dv=args.zero_dv,
+                            batch_size=args.batch_size, max_images=args.max_images, chamfer_every=args.chamfer_every,
+                            chamfer=ChamferProtocol(num_points=args.chamfer_points))  # fmt: skip
+    RenderedCollection(args.data, split=config.split)  # a bad --data fails before the model loads
+    model = load_predictor_model(path, config.device)
+    result = evaluate(model, args.data, config, progress=not args.quiet)
     result = _json_safe({"checkpoint": str(path), "model_meta": getattr(model, "meta", {}) or {}, **result})
     print(format_table(result))
     if args.json:

@@ -46,7 +46,7 @@ import renderers
 from renderers.cameras import WeakPerspectiveCamera, quaternion_to_matrix
 from vmr.data.crop import DEFAULT_PADDING, CropRecord, record_for_bbox, record_for_mask
 from vmr.data.imageio import read_mask, read_rgb
-from vmr.errors import USER_ERRORS, one_line
+from vmr.errors import one_line
 from vmr.eval.iou import mask_iou
 
 from .model import CategoryModel, Reconstruction
@@ -141,10 +141,10 @@ def load_predictor_model(path, device="cpu") -> CategoryModel:
 
     try:
         return load_model(path, device)
-    except (FileNotFoundError, ValueError) as exc:
-        raise ValueError(f"{path}: cannot load a model ({exc})") from exc
-    except Exception as exc:  # torch.load raises many kinds on a file that is not a checkpoint
-        raise ValueError(f"{path}: cannot load a model ({type(exc).__name__}: {exc})") from exc
+    except ValueError as exc:  # vmr.errors.CheckpointError (unreadable file) or not a model file
+        raise ValueError(f"{path}: cannot load a model ({one_line(exc)})") from exc
+    except (KeyError, RuntimeError, TypeError) as exc:  # a readable dict that does not rebuild a model
+        raise ValueError(f"{path}: cannot load a model ({type(exc).__name__}: {one_line(exc)})") from exc
 
 
 def parse_box(text: str) -> tuple[float, float, float, float]:
@@ -353,7 +353,7 @@ class Predictor:
     """
 
     def __init__(self, model: CategoryModel, config: PredictConfig | None = None, source: str = ""):
-        from .objective import resolve_renderer
+        from renderers.auto import resolve
 
         self.config = config or PredictConfig()
         self.device = torch.device(self.config.device)
@@ -361,7 +361,7 @@ class Predictor:
         self.source = str(source)
         meta = getattr(model, "meta", {}) or {}
         self.image_size = int(self.config.image_size or meta.get("image_size") or DEFAULT_IMAGE_SIZE)
-        self.renderer = resolve_renderer(self.config.renderer, self.device)
+        self.renderer = resolve(self.config.renderer, self.device)
         self.uvs = export_uvs(model.template_vertices.cpu(), model.faces.cpu())
 
     @torch.no_grad()
@@ -480,15 +480,11 @@ def add_predict_command(sub) -> argparse.ArgumentParser:
 
 
 def cmd_predict(args) -> int:
-    import sys
-
-    try:
-        path = resolve_model_path(args.checkpoint, args.category)
-        config = PredictConfig(image_size=args.image_size, renderer=args.renderer, device=args.device)
-        records = predict_files(path, args.images, args.out, args.mask, args.box, config)
-    except USER_ERRORS as exc:
-        print(f"vmr predict: error: {one_line(exc)}", file=sys.stderr)
-        return 2
+    """Bad input raises ValueError / FileNotFoundError with a one-line message (``vmr.cli.main``
+    prints it as ``vmr predict: error: ...`` and exits 2)."""
+    path = resolve_model_path(args.checkpoint, args.category)
+    config = PredictConfig(image_size=args.image_size, renderer=args.renderer, device=args.device)
+    records = predict_files(path, args.images, args.out, args.mask, args.box, config)
     for r in records:
         iou = "" if r["mask_iou"] is None else f"  mask IoU {r['mask_iou']:.3f}"
         print(f"{r['image']}: {', '.join(r['files'][k] for k in ('obj', 'glb', 'overlay', 'side', 'json'))}{iou}")
