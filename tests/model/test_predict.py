@@ -236,3 +236,36 @@ def test_side_camera_shows_the_left_side_head_to_the_left():
     assert p[2, 2] < p[3, 2]  # the left side (+x) is nearer the viewer
     assert float(p[:, 0].max() - p[:, 0].min()) == pytest.approx(2 * 0.85, abs=1e-5)  # the longer side fills 85 %
     assert float(p[:, 0].max() + p[:, 0].min()) == pytest.approx(0.0, abs=1e-5)  # centred
+
+
+def test_exported_texture_gives_the_model_texel_colours(predictor, files, tmp_path):
+    """OBJ / GLB read back: each texel centre, at its face's interpolated texture coordinate, takes from the
+    texture image the colour the model renders there (not the v-flipped or u-mirrored one)."""
+    import torch.nn.functional as F
+
+    from renderers.textures import texel_barycentrics
+
+    rgb = cv2.imread(str(files["image"]))[..., ::-1].copy()
+    mask = cv2.imread(str(files["mask"]), cv2.IMREAD_GRAYSCALE) > 127
+    pred = predictor.predict(InputImage(files["image"], rgb, mask=mask))
+    rec, image = predictor.reconstruct(pred.crop)
+    reference = rec.texture(image)[0]  # (F, T, 3) what the renderer gets
+    predictor.write(pred, tmp_path, "x")
+    bary = texel_barycentrics(predictor.model.texels_per_side, torch.float32)
+    for name in ("x.mesh.obj", "x.mesh.glb"):
+        mesh = trimesh.load(tmp_path / name, force="mesh", process=False)
+        material = mesh.visual.material
+        img = material.image if hasattr(material, "image") else material.baseColorTexture
+        tex = torch.tensor(np.array(img.convert("RGB")), dtype=torch.float32).permute(2, 0, 1)[None] / 255
+        corner_vt = torch.tensor(mesh.visual.uv[mesh.faces], dtype=torch.float32)  # (F, 3, 2) OBJ convention
+        vt = torch.einsum("tc,fcx->ftx", bary, corner_vt)
+
+        def error(vt, tex=tex):  # OBJ vt: origin bottom left, u repeats across the seam
+            grid = torch.stack((2 * (vt[..., 0] % 1.0) - 1, 1 - 2 * vt[..., 1]), -1)[None]
+            got = F.grid_sample(tex, grid, align_corners=False, padding_mode="border")[0].permute(1, 2, 0)
+            return float((got - reference).abs().mean())
+
+        good = error(vt)
+        flipped = error(torch.stack((vt[..., 0], 1 - vt[..., 1]), -1))
+        mirrored = error(torch.stack((1 - vt[..., 0], vt[..., 1]), -1))
+        assert good < 0.03 and good < 0.25 * min(flipped, mirrored), (name, good, flipped, mirrored)
