@@ -141,8 +141,8 @@ class Backend:
     """The public handle of one backend (what :func:`get` returns).
 
     It carries the backend's description (``name``, ``devices``, ``supports_float64``,
-    ``deterministic``, and any other plain attribute the backend declares, e.g. drjit's
-    ``llvm_version``) and the two entry points, which validate their inputs through
+    ``deterministic``, and every other plain attribute the backend declares, e.g.
+    ``supports_double_backward`` or drjit's ``llvm_version``) and the two entry points, which validate their inputs through
     ``renderers.api`` before the backend runs:
 
     - ``rasterize(face_vertices (B, F, 3, 3), textures, settings=None, **overrides) -> rgba (B, 4, H, W)``

@@ -205,6 +205,7 @@ def test_handle_forwards_plain_backend_attributes_only():
     class Fake:
         name, devices, supports_float64, deterministic = "fake", ("cpu",), True, ("cpu",)
         supports_double_backward = False
+        supports_double_backward = False
         version = (1, 2)
 
         def rasterize(self, face_vertices, textures, settings):
@@ -217,7 +218,7 @@ def test_handle_forwards_plain_backend_attributes_only():
             raise AssertionError("not reachable")
 
     h = renderers.get(Fake())
-    assert h.version == (1, 2) and h.deterministic == ("cpu",)
+    assert h.version == (1, 2) and h.deterministic == ("cpu",) and h.supports_double_backward is False
     with pytest.raises(AttributeError, match="not part of the public API"):
         _ = h.internal
     with pytest.raises(ValueError, match="face_vertices"):  # validated before Fake.rasterize runs
