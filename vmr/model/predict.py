@@ -70,9 +70,9 @@ class PredictConfig:
     padding around a mask or box. texture_size: (H, W) of the UV texture image. overlay_opacity:
     the mesh's opacity over the input. overlay_margin / overlay_max_size: the overlay renders the
     crop box grown by the margin about its centre, at its size in input pixels (at least S, at
-    most overlay_max_size; :func:`overlay_view`). side_size: the side view's
-    side. colour: the mesh's albedo in the overlay and side view. light_dir: toward the light, in
-    the camera frame (x right, y up, +z toward the viewer).
+    most overlay_max_size; :func:`overlay_view`). side_size: the side view's side. colour: the
+    mesh's albedo in the overlay and side view. light_dir: toward the light, in the camera frame
+    (x right, y up, +z toward the viewer); ambient, diffuse: the Lambert terms.
     """
 
     image_size: int | None = None
