@@ -72,10 +72,11 @@ def _load_trimesh(path: Path):
 
 def _vertex_colours(mesh, path: Path) -> np.ndarray | None:
     """(V, 3) float32 colours of a trimesh mesh (baked from a texture where there is one), or None."""
-    if getattr(mesh.visual, "kind", None) is None:
+    kind = getattr(mesh.visual, "kind", None)
+    if kind is None:
         return None
-    try:
-        rgba = np.asarray(mesh.visual.to_color().vertex_colors)
+    try:  # colours per vertex or face (averaged to the vertices), or a texture sampled at the uvs
+        rgba = np.asarray((mesh.visual if kind in ("vertex", "face") else mesh.visual.to_color()).vertex_colors)
     except (ValueError, AttributeError, IndexError, TypeError, KeyError) as exc:  # materials trimesh cannot bake
         warnings.warn(f"{path}: its material cannot be turned into vertex colours ({exc}); the mesh has none",
                       stacklevel=3)  # fmt: skip
@@ -111,7 +112,8 @@ def read_mesh(path) -> MeshData:
     if len(faces) == 0:
         raise MeshReadError(p, "holds no faces: nothing to render or fit")
     if not np.isfinite(verts).all():
-        raise MeshReadError(p, f"has {int((~np.isfinite(verts)).any(1).sum())} vertices with NaN or Inf coordinates")
+        bad = int((~np.isfinite(verts)).any(1).sum())
+        raise MeshReadError(p, f"has NaN or Inf coordinates in {bad} of its {len(verts)} vertices")
     if faces.min() < 0 or faces.max() >= len(verts):
         raise MeshReadError(p, f"has face indices in [{faces.min()}, {faces.max()}], outside its {len(verts)} vertices")
     return MeshData(verts.astype(np.float32), faces, _vertex_colours(mesh, p), p)
