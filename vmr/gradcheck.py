@@ -1,10 +1,27 @@
 """``vmr gradcheck``: the same random inputs through several backends, compared pairwise and with
-finite differences."""
+finite differences.
+
+The finite-difference rows check what ``shared/spec/soft-rasterizer.md`` differentiates: the
+function with its discrete choices (texel, culling box, inside tests, facing, hard winner) held
+fixed. A difference quotient across one of those choices is not such a derivative, so each row
+takes it only where the scene makes it one:
+
+- positions: surface textures are made constant per face, so no texel choice changes a value;
+  output elements whose z-buffer winner differs at +h and -h (hard RGB) are dropped, and so is
+  every element whose central differences at steps h and h/2 disagree (a jump or a kink within
+  [-h, h]: culling box, skip threshold, facing flip, clipping of w, a texel or winner change
+  the z-buffer does not see). The backend's gradient is then taken for the upstream gradient
+  with those elements zeroed, so both sides cover the same elements.
+- textures: positions are fixed; no discrete choice depends on the textures and the output is
+  linear in them, so nothing is dropped.
+
+A backend's gradient that is wrong still fails: dropping depends only on the forward values.
+"""
 
 from __future__ import annotations
 
 import itertools
-import math
+from dataclasses import dataclass
 
 import torch
 
@@ -20,6 +37,31 @@ MODES = {
 }
 
 TOLERANCE = {torch.float64: dict(fwd=1e-9, grad=1e-7, fd=1e-4), torch.float32: dict(fwd=2e-4, grad=2e-3, fd=5e-2)}
+
+
+@dataclass(frozen=True)
+class FiniteDifference:
+    """How the finite-difference rows are taken.
+
+    step: h; the quotient is the Richardson combination of the central differences at h and h/2.
+    smooth_atol, smooth_rtol: an output element is smooth along u when its two central
+        differences d_h, d_h/2 satisfy |d_h - d_h/2| <= smooth_atol + smooth_rtol * |d_h/2|.
+        A jump J within [-h, h] makes them differ by J / (2h); one that passes moves the
+        quotient by at most 7/3 of that bound.
+    position_directions, texture_directions: random directions u (entries N(0, 1)) per row.
+    """
+
+    step: float
+    smooth_atol: float
+    smooth_rtol: float
+    position_directions: int = 1
+    texture_directions: int = 1
+
+
+FD = {
+    torch.float64: FiniteDifference(step=1e-6, smooth_atol=1e-8, smooth_rtol=1e-6),
+    torch.float32: FiniteDifference(step=1e-3, smooth_atol=1e-3, smooth_rtol=1e-2),
+}
 
 
 def scene(mesh: str | None, dtype: torch.dtype, seed: int, batch: int = 2):
@@ -39,64 +81,214 @@ def scene(mesh: str | None, dtype: torch.dtype, seed: int, batch: int = 2):
     return renderers.face_vertices(p, f)
 
 
-def _run(name, fv, tex, settings, upstream):
-    a = fv.clone().requires_grad_(True)
-    t = tex.clone().requires_grad_(True)
-    out = renderers.rasterize(a, t, settings, renderer=name)
-    (out * upstream).sum().backward()
-    z = torch.zeros_like
-    return out.detach(), (a.grad if a.grad is not None else z(a)), (t.grad if t.grad is not None else z(t))
+def constant_per_face(textures: torch.Tensor, settings: renderers.RasterSettings) -> torch.Tensor:
+    """Surface textures (B, F, T, 3) -> the same shape with every texel of a face set to the face's mean,
+    so the texel choice changes no value. Concretely, out[b, f, t] = textures[b, f].mean(0). Vertex
+    textures (B, F, 3, 3) are returned as they are (their colour is smooth in position)."""
+    if settings.texture_type != "surface":
+        return textures
+    return textures.mean(dim=2, keepdim=True).expand_as(textures).contiguous()
 
 
-def _fd_error(name, fv, tex, settings, upstream, grads, seed):
-    """Relative error of grad . u against a central difference along a random direction u."""
-    g = torch.Generator().manual_seed(seed)
-    u_v = torch.randn(fv.shape, generator=g, dtype=fv.dtype)
-    u_t = torch.randn(tex.shape, generator=g, dtype=tex.dtype)
-    eps = 1e-6 if fv.dtype == torch.float64 else 1e-3
+def _name(renderer) -> str:
+    return renderer if isinstance(renderer, str) else renderer.name
+
+
+def _forward_many(renderer, settings, inputs: list[tuple[torch.Tensor, torch.Tensor]]) -> list[torch.Tensor]:
+    """rgba (B, 4, H, W) of each (face_vertices (B, F, 3, 3), textures) pair, no graph. One call each:
+    stacking them on the batch axis costs the torch backend more than separate calls (on the cow at 24 x 24,
+    batch 16 took 3x the time of 8 calls of batch 2)."""
     with torch.no_grad():
-        plus = (renderers.rasterize(fv + eps * u_v, tex + eps * u_t, settings, renderer=name) * upstream).sum()
-        minus = (renderers.rasterize(fv - eps * u_v, tex - eps * u_t, settings, renderer=name) * upstream).sum()
-    numeric = float((plus - minus) / (2 * eps))
-    analytic = float((grads[0] * u_v).sum() + (grads[1] * u_t).sum())
-    return abs(numeric - analytic) / max(1.0, abs(numeric))
+        return [renderers.rasterize(f, t, settings, renderer=renderer) for f, t in inputs]
 
 
-def run(backends: list[str], mesh: str | None, dtype: torch.dtype, image_size: int, seed: int,
+class Graph:
+    """One forward with its autograd graph kept, so that several upstream gradients can be pulled back.
+
+    out: rgba (B, 4, H, W) of face_vertices fv (B, F, 3, 3) and textures tex.
+    """
+
+    def __init__(self, renderer, fv: torch.Tensor, tex: torch.Tensor, settings: renderers.RasterSettings):
+        self.fv, self.tex = fv.detach().clone().requires_grad_(True), tex.detach().clone().requires_grad_(True)
+        self.out = renderers.rasterize(self.fv, self.tex, settings, renderer=renderer)
+        self._last = (None, None)  # (upstream, its grads): the same upstream tensor is pulled back once
+
+    def grads(self, upstream: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """upstream (B, 4, H, W) -> d<rgba, upstream>/d fv (B, F, 3, 3) and d/d tex (shape of tex)."""
+        if self._last[0] is not upstream:
+            g = torch.autograd.grad(self.out, (self.fv, self.tex), upstream, retain_graph=True, allow_unused=True)
+            self._last = (upstream, tuple(torch.zeros_like(x) if d is None else d for d, x in zip(g, (self.fv, self.tex))))
+        return self._last[1]
+
+
+def central_differences(f, x: torch.Tensor, u: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Element-wise central differences along u at steps h and h/2; f maps a list of inputs (shape of x)
+    to the list of their outputs (any one shape).
+
+    Concretely, d_h = (f(x + h u) - f(x - h u)) / (2h) and d_h2 = (f(x + h/2 u) - f(x - h/2 u)) / h.
+    """
+    plus, minus, plus2, minus2 = f([x + h * u, x - h * u, x + 0.5 * h * u, x - 0.5 * h * u])
+    return (plus - minus) / (2 * h), (plus2 - minus2) / h
+
+
+def richardson(d_h: torch.Tensor, d_h2: torch.Tensor) -> torch.Tensor:
+    """The O(h^4) derivative from central differences at h and h/2 (same shape): (4 d_h2 - d_h) / 3."""
+    return (4 * d_h2 - d_h) / 3
+
+
+def smooth(d_h: torch.Tensor, d_h2: torch.Tensor, fd: FiniteDifference) -> torch.Tensor:
+    """bool, shape of d_h: True where the two central differences agree (no jump or kink within [-h, h])."""
+    return (d_h - d_h2).abs() <= fd.smooth_atol + fd.smooth_rtol * d_h2.abs()
+
+
+def winner_unchanged(renderer, fv, u, h, settings) -> torch.Tensor:
+    """bool (B, 4, H, W): False on the RGB channels of pixels whose hard z-buffer face differs at
+    fv + h u and fv - h u (B, F, 3, 3); alpha does not depend on the winner."""
+    _, plus = renderers.zbuffer(fv + h * u, settings, renderer=renderer)
+    _, minus = renderers.zbuffer(fv - h * u, settings, renderer=renderer)
+    same = (plus == minus).unsqueeze(1)
+    return torch.cat((same.expand(-1, 3, -1, -1), torch.ones_like(same)), dim=1)
+
+
+@dataclass
+class DirectionResult:
+    """One direction u: the quotient and the backend's grad . u over the same elements, and the counts."""
+
+    numeric: float
+    analytic: float
+    scale: float  # max(|grad|_2, |numeric|): |grad|_2 is the typical |grad . u| for u of N(0, 1) entries
+    outputs: int
+    nonzero: int
+    dropped: dict
+
+    @property
+    def rel(self) -> float:
+        return abs(self.numeric - self.analytic) / self.scale if self.scale > 0 else 0.0
+
+
+def _result(numeric_elems, upstream, grad, u, outputs, dropped) -> DirectionResult:
+    """numeric_elems (B, 4, H, W) the quotient per output element, upstream (B, 4, H, W) with dropped
+    elements zeroed, grad the backend's gradient for that upstream (shape of u)."""
+    numeric = float((upstream * numeric_elems).sum())
+    return DirectionResult(numeric=numeric, analytic=float((grad * u).sum()), scale=max(float(grad.norm()),
+                           abs(numeric)), outputs=outputs, nonzero=int(((numeric_elems != 0) & (upstream != 0))
+                           .sum()), dropped=dropped)  # fmt: skip
+
+
+def position_direction(renderer, graph: Graph, settings, upstream, u, fd) -> DirectionResult:
+    """Finite differences of <rgba, upstream> along u (B, F, 3, 3) in graph's face_vertices, its textures
+    fixed; elements across a discrete choice are dropped from both sides."""
+    fv, tex, h = graph.fv.detach(), graph.tex.detach(), fd.step
+    d_h, d_h2 = central_differences(lambda xs: _forward_many(renderer, settings, [(x, tex) for x in xs]), fv, u, h)
+    keep = torch.ones_like(d_h, dtype=torch.bool)
+    dropped = {}
+    if settings.rgb_mode == "hard":
+        same = winner_unchanged(renderer, fv, u, h, settings)
+        dropped["winner changed"] = int((~same).sum())
+        keep &= same
+    ok = smooth(d_h, d_h2, fd)
+    dropped["not smooth"] = int((keep & ~ok).sum())
+    keep &= ok
+    masked = upstream if bool(keep.all()) else upstream * keep
+    return _result(richardson(d_h, d_h2), masked, graph.grads(masked)[0], u, d_h.numel(), dropped)
+
+
+def texture_direction(renderer, graph: Graph, settings, upstream, u, fd) -> DirectionResult:
+    """Finite differences of <rgba, upstream> along u (shape of the textures), positions fixed. No discrete
+    choice depends on the textures and the output is affine in them: nothing drops, the central
+    difference at h is exact up to rounding."""
+    fv, tex, h = graph.fv.detach(), graph.tex.detach(), fd.step
+    plus, minus = _forward_many(renderer, settings, [(fv, tex + h * u), (fv, tex - h * u)])
+    return _result((plus - minus) / (2 * h), upstream, graph.grads(upstream)[1], u, plus.numel(), {})
+
+
+def _fd_row(mode_name, name, wrt, results: list[DirectionResult], tol) -> dict:
+    """One table row from the directions of one (mode, backend, wrt)."""
+    err = max(r.rel for r in results)
+    dropped = {}
+    for r in results:
+        for why, n in r.dropped.items():
+            dropped[why] = dropped.get(why, 0) + n
+    outputs = sum(r.outputs for r in results)
+    return dict(mode=mode_name, pair=f"{name} vs fd ({wrt})", fwd_abs=None, grad_abs=None, grad_rel=err,
+                ok=err <= tol, directions=len(results), outputs=outputs,
+                compared=outputs - sum(dropped.values()), nonzero=sum(r.nonzero for r in results),
+                dropped=dropped)  # fmt: skip
+
+
+def _pair_row(mode_name, a, b, res_a, res_b, tol) -> dict:
+    fwd = float((res_a[0] - res_b[0]).abs().max())
+    gabs = max(float((res_a[i] - res_b[i]).abs().max()) for i in (1, 2))
+    gscale = max(float(res_b[i].abs().max()) for i in (1, 2))
+    grel = gabs / max(gscale, 1e-30)
+    return dict(mode=mode_name, pair=f"{a} vs {b}", fwd_abs=fwd, grad_abs=gabs, grad_rel=grel,
+                ok=fwd <= tol["fwd"] and grel <= tol["grad"], outputs=res_a[0].numel(),
+                gradients=res_a[1].numel() + res_a[2].numel())  # fmt: skip
+
+
+def run(backends: list, mesh: str | None, dtype: torch.dtype, image_size: int, seed: int,
         modes: list[str] | None = None) -> tuple[list[dict], bool]:  # fmt: skip
-    """Returns (rows, ok): one row per mode and backend pair (and per backend vs finite differences)."""
-    rows, ok = [], True
-    tol = TOLERANCE[dtype]
+    """Returns (rows, ok): per mode, two rows per backend against finite differences (positions,
+    textures) and one row per backend pair. ``backends`` holds names or Renderer instances."""
+    if dtype not in TOLERANCE:
+        raise ValueError(f"dtype: expected one of {list(TOLERANCE)}, got {dtype}")
+    unknown = [m for m in modes or () if m not in MODES]
+    if unknown:
+        raise ValueError(f"modes: unknown {unknown}; known: {list(MODES)}")
+    rows = []
+    tol, fd = TOLERANCE[dtype], FD[dtype]
     for mode_name in modes or list(MODES):
-        mode = MODES[mode_name]
-        settings = renderers.RasterSettings(image_size=image_size, sigma=2e-3, gamma=2e-2, **mode)
+        settings = renderers.RasterSettings(image_size=image_size, sigma=2e-3, gamma=2e-2, **MODES[mode_name])
         fv = scene(mesh, dtype, seed)
         g = torch.Generator().manual_seed(seed + 1)
         t = 9 if settings.texture_type == "surface" else 3
         tex = torch.rand(fv.shape[0], fv.shape[1], t, 3, generator=g, dtype=dtype)
+        flat = constant_per_face(tex, settings)
         upstream = torch.randn(fv.shape[0], 4, settings.height, settings.width, generator=g, dtype=dtype)
-        res = {b: _run(b, fv, tex, settings, upstream) for b in backends}
+        u_pos = [torch.randn(fv.shape, generator=g, dtype=dtype) for _ in range(fd.position_directions)]
+        u_tex = [torch.randn(tex.shape, generator=g, dtype=dtype) for _ in range(fd.texture_directions)]
+        res = {}
         for b in backends:
-            err = _fd_error(b, fv, tex, settings, upstream, res[b][1:], seed + 2)
-            good = err <= tol["fd"]
-            ok &= good
-            rows.append(dict(mode=mode_name, pair=f"{b} vs finite diff", fwd_abs=math.nan, grad_abs=math.nan,
-                             grad_rel=err, ok=good))  # fmt: skip
-        for a, b in itertools.combinations(backends, 2):
-            fwd = float((res[a][0] - res[b][0]).abs().max())
-            gabs = max(float((res[a][i] - res[b][i]).abs().max()) for i in (1, 2))
-            gscale = max(float(res[b][i].abs().max()) for i in (1, 2))
-            grel = gabs / max(gscale, 1e-30)
-            good = fwd <= tol["fwd"] and grel <= tol["grad"]
-            ok &= good
-            rows.append(dict(mode=mode_name, pair=f"{a} vs {b}", fwd_abs=fwd, grad_abs=gabs, grad_rel=grel, ok=good))
-    return rows, ok
+            name = _name(b)
+            base = Graph(b, fv, tex, settings)
+            res[name] = (base.out.detach(), *base.grads(upstream))
+            flat_graph = base if flat is tex else Graph(b, fv, flat, settings)
+            pos = [position_direction(b, flat_graph, settings, upstream, u, fd) for u in u_pos]
+            rows.append(_fd_row(mode_name, name, "positions", pos, tol["fd"]))
+            txt = [texture_direction(b, base, settings, upstream, u, fd) for u in u_tex]
+            rows.append(_fd_row(mode_name, name, "textures", txt, tol["fd"]))
+        for a, b in itertools.combinations(list(res), 2):
+            rows.append(_pair_row(mode_name, a, b, res[a], res[b], tol))
+    return rows, all(r["ok"] for r in rows)
+
+
+def _checked(r: dict) -> str:
+    """What a row compared, in words."""
+    if "directions" not in r:
+        return f"{r['outputs']} outputs, {r['gradients']} gradient entries"
+    drops = ", ".join(f"{n} {why}" for why, n in r["dropped"].items() if n) or "none"
+    return (f"{r['directions']} dir x {r['outputs'] // r['directions']} outputs: {r['compared']} compared "
+            f"({r['nonzero']} nonzero), dropped: {drops}")  # fmt: skip
+
+
+def _num(x, width: int) -> str:
+    return f"{'-':>{width}}" if x is None else f"{x:>{width}.3e}"
+
+
+NOTES = """\
+fd rows: <rgba, random upstream> differentiated along random directions u (entries N(0, 1)); grad rel =
+  |fd - grad . u| / max(|grad|_2, |fd|), worst direction; fd = Richardson of central differences at h, h/2.
+  positions: surface textures constant per face (no texel choice changes a value); dropped where the
+  z-buffer winner differs at +h and -h (hard rgb), or where the differences at h and h/2 disagree (not
+  smooth: culling box, facing flip, clipping kink); the gradient is taken with those elements' upstream zeroed.
+  textures: positions fixed, nothing dropped (the output is linear in the textures)."""
 
 
 def format_table(rows: list[dict]) -> str:
-    head = f"{'mode':<22} {'pair':<26} {'fwd max abs':>12} {'grad max abs':>13} {'grad rel':>10}  result"
+    head = (f"{'mode':<22} {'pair':<26} {'fwd max abs':>12} {'grad max abs':>13} {'grad rel':>10}  "
+            f"{'result':<8}  checked")  # fmt: skip
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['mode']:<22} {r['pair']:<26} {r['fwd_abs']:>12.3e} {r['grad_abs']:>13.3e} "
-                     f"{r['grad_rel']:>10.3e}  {'ok' if r['ok'] else 'DISAGREE'}")  # fmt: skip
-    return "\n".join(lines)
+        lines.append(f"{r['mode']:<22} {r['pair']:<26} {_num(r['fwd_abs'], 12)} {_num(r['grad_abs'], 13)} "
+                     f"{_num(r['grad_rel'], 10)}  {'ok' if r['ok'] else 'DISAGREE':<8}  {_checked(r)}")  # fmt: skip
+    return "\n".join(lines + [NOTES])
