@@ -467,12 +467,13 @@ def add_predict_command(sub) -> argparse.ArgumentParser:
     which.add_argument("--checkpoint", default=None, help="model file or training checkpoint")
     which.add_argument("--category", choices=CATEGORIES, default=None, help="use the shipped models/{category}.pt")
     sp.add_argument("images", nargs="+", metavar="IMAGE", help="input image files (any size)")
-    sp.add_argument("--mask", nargs="+", default=None, metavar="M", help="one mask per image: crop around it")
+    sp.add_argument("--mask", nargs="+", default=None, metavar="M",
+                    help="one mask per image, in order, after the images: crop around each")  # fmt: skip
     sp.add_argument("--box", type=_box_arg, action="append", default=None, metavar="x0,y0,x1,y1",
                     help="the object's tight box in pixels (once for all images, or once per image)")  # fmt: skip
     sp.add_argument("--out", required=True, help="output folder")
-    sp.add_argument("--renderer", default="auto", help="renderer backend (auto: the fastest available)")
-    sp.add_argument("--device", default="cpu", help="cpu or cuda")
+    sp.add_argument("--renderer", default="auto", help="renderer backend (default auto: the fastest available)")
+    sp.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     sp.add_argument("--image-size", type=int, default=None,
                     help=f"model input size S (default: the model's, else {DEFAULT_IMAGE_SIZE})")  # fmt: skip
     sp.set_defaults(func=cmd_predict)
