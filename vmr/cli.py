@@ -290,8 +290,12 @@ def build_parser() -> argparse.ArgumentParser:
     else:
         add_data_commands(sub)
     from .model.cli import add_model_commands
+    from .model.evaluate import add_evaluate_command
+    from .model.predict import add_predict_command
 
     add_model_commands(sub)
+    add_predict_command(sub)
+    add_evaluate_command(sub)
     return p
 
 

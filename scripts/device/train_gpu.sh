@@ -42,7 +42,7 @@ step_install() {
 
 assets() {
     case "$CATEGORY" in
-        bird) echo "ro_me_birds,procedural/bird" ;;
+        bird) echo "ro_me_birds,procedural_birds" ;;
         quadruped) echo "ro_me_quadrupeds,quaternius" ;;
         *) echo "unknown CATEGORY=$CATEGORY" >&2; return 1 ;;
     esac
@@ -56,7 +56,7 @@ step_data() {
     local t0=$SECONDS pids=() i
     for i in $(seq 0 $((NPROC - 1))); do
         python3 -m vmr data collection --assets "${ASSETS:-$(assets)}" --hold-out "$(hold_out)" --n "$PER_PROC" \
-            --size "$SIZE" --renderer fast --background "${BACKGROUND:-mixed}" --seed "$((100 + i))" \
+            --size "$SIZE" --renderer fast --zbuffer "${ZBUFFER:-torch}" --background "${BACKGROUND:-mixed}" --seed "$((100 + i))" \
             --out "$WORK/data_$CATEGORY/part$i" > "$WORK/data_$CATEGORY.$i.log" 2>&1 &
         pids+=($!)
     done
@@ -74,16 +74,50 @@ data_list() {
 step_train() {
     local resume=""
     [ -f "$WORK/train_$CATEGORY/stage1.ckpt.pt" ] && resume="--resume"
-    python3 -m vmr train --data "$(data_list)" --out "$WORK/train_$CATEGORY" --device cuda \
+    export OMP_NUM_THREADS=${OMP_NUM_THREADS:-4}
+    timeout "${TRAIN_TIMEOUT:-480}" python3 -m vmr train --data "$(data_list)" --out "$WORK/train_$CATEGORY" --device "${DEVICE:-cuda}" \
         --renderer "${RENDERER:-drjit}" --batch-size "${BATCH:-16}" --stage1-steps "${STAGE1:-4000}" \
         --stage2-steps "${STAGE2:-4000}" --uv-size "${UV:-64,128}" --texels-per-side "${R:-4}" \
         --save-every 500 --val-every 1000 $resume ${TRAIN_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "it/s\]$" \
         | tee "$WORK/train_$CATEGORY.log" | tail -n 40
 }
 
+# Both categories at once: the GPU is far from busy with one 64 px model (a step is host-bound),
+# and the machine has 16 cores for the two collections' writers.
+step_both() {
+    local pids=() fail=0
+    for c in bird quadruped; do
+        (CATEGORY=$c NPROC=$((NPROC / 2)) step_data > "$WORK/both_data_$c.log" 2>&1 && \
+         CATEGORY=$c step_train > "$WORK/both_train_$c.log" 2>&1) &
+        pids+=($!)
+    done
+    for p in "${pids[@]}"; do wait "$p" || fail=1; done
+    for c in bird quadruped; do tail -n 3 "$WORK/both_data_$c.log"; tail -n 25 "$WORK/both_train_$c.log"; done
+    return $fail
+}
+
+# One archive of both categories' last model files, summaries and logs, split into parts the tool
+# returns (at most 8 files of 16 MiB, 64 MiB in all): here, cat results.tgz.part* | tar xz
+step_packboth() {
+    local files=()
+    for c in bird quadruped; do
+        local d="$WORK/train_$c"
+        if [ -f "$d/stage2.model.pt" ]; then files+=("train_$c/stage2.model.pt")
+        elif [ -f "$d/stage1.model.pt" ]; then files+=("train_$c/stage1.model.pt"); fi
+        for f in summary.json log.csv config.json; do [ -f "$d/$f" ] && files+=("train_$c/$f"); done
+        [ -f "$WORK/both_train_$c.log" ] && files+=("both_train_$c.log")
+    done
+    tar czf "$WORK/results.tgz" -C "$WORK" "${files[@]}" && split -b 15M -d "$WORK/results.tgz" "$OUT/results.tgz.part"
+    ls -la "$OUT"
+}
+
 step_pack() {
     local d="$WORK/train_$CATEGORY"
-    for s in stage1 stage2; do [ -f "$d/$s.model.pt" ] && cp "$d/$s.model.pt" "$OUT/$CATEGORY.$s.model.pt"; done
+    # model files are ~28 MB (fp16); the device tool returns files of at most 16 MiB: split, and
+    # here: cat CATEGORY.stageN.model.pt.part* > CATEGORY.stageN.model.pt
+    for s in stage1 stage2; do
+        [ -f "$d/$s.model.pt" ] && split -b 15M -d "$d/$s.model.pt" "$OUT/$CATEGORY.$s.model.pt.part"
+    done
     [ -f "$d/summary.json" ] && cp "$d/summary.json" "$OUT/$CATEGORY.summary.json"
     [ -f "$d/log.csv" ] && gzip -c "$d/log.csv" > "$OUT/$CATEGORY.log.csv.gz"
     [ -f "$WORK/train_$CATEGORY.log" ] && tail -n 200 "$WORK/train_$CATEGORY.log" > "$OUT/$CATEGORY.train.log"

@@ -33,7 +33,8 @@ def load_model(path, device="cpu") -> CategoryModel:
         model.meta = data.get("meta", {})
     elif "model_description" in data and "model" in data:
         model = build_model(data["model_description"], data["model"])
-        model.meta = {"stage": data.get("stage"), "step": data.get("step")}
+        model.meta = {"stage": data.get("stage"), "step": data.get("step"),
+                      "image_size": int(data["start"]["image_size"]) if "image_size" in data.get("start", {}) else None}
     else:
         raise ValueError(f"{path}: neither a vmr model file nor a training checkpoint (keys: {sorted(data)[:8]})")
     return model.to(device).eval()

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 
 import renderers
+import renderers.auto
 from vmr.meshreg import MeshTopology, arap_energy, laplacian_energy
 
 from .losses import (
@@ -80,7 +81,7 @@ class Objective:
     def __init__(self, config: ObjectiveConfig, model: CategoryModel, image_size: int, device="cpu"):
         self.config = config
         self.device = torch.device(device)
-        self.renderer_name = resolve_renderer(config.renderer, self.device)
+        self.renderer_name = renderers.auto.resolve(config.renderer, self.device)
         sigma = default_sigma(image_size) if config.sigma is None else config.sigma
         settings = renderers.RasterSettings(image_size=int(image_size), sigma=sigma, gamma=config.gamma,
                                             texture_type="surface", background=(0.0, 0.0, 0.0))  # fmt: skip

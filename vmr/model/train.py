@@ -44,6 +44,11 @@ from .template import icosphere_template
 from .validation import evaluate_images
 
 STAGES = ("stage1", "stage2")
+# The paper's Laplacian weight (0.0008 on the sum over vertices of |L V|^2) left the meshes spiky in a
+# bird run (4k + 4k steps at 64 px: the weighted term was ~0.002 against a mask term of ~1.1, the
+# learned template's energy 0.69 against the icosphere's 0.13). 0.3 balances a spike of |L V| ~ 0.1 NDC
+# against the mask gradient of one boundary vertex; LossWeights keeps the paper's value.
+LAPLACIAN_WEIGHT = 0.3
 
 
 @dataclass(frozen=True)
@@ -72,8 +77,8 @@ class TrainConfig:
     stage2_warmup: float = 0.5
     stage1_camera_warmup: float = 0.2
     flip_prob: float = 0.5
-    stage1_weights: LossWeights = field(default_factory=lambda: LossWeights(arap=0.0))
-    stage2_weights: LossWeights = field(default_factory=lambda: LossWeights(deform=0.0))
+    stage1_weights: LossWeights = field(default_factory=lambda: LossWeights(arap=0.0, laplacian=LAPLACIAN_WEIGHT))
+    stage2_weights: LossWeights = field(default_factory=lambda: LossWeights(deform=0.0, laplacian=LAPLACIAN_WEIGHT))
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     keypoint_map_images: int = 1000
     save_every: int = 200
@@ -531,6 +536,7 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
               for s in STAGES}  # fmt: skip
     existing = next((st for st in states.values() if st is not None), None)
     start = existing["start"] if existing is not None else sfm_start(train_set, template, progress and rank == 0)
+    start.setdefault("image_size", train_set.size)
     ctx = Context(cfg, out, device, train_set, val_set, start, progress, rank, world, Logger(out, rank == 0),
                   callback)  # fmt: skip
     summary = {"config": cfg.to_dict(), "sfm_residual": start["residual"], "stages": {}}
@@ -542,11 +548,15 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
                 model = build_model(st["model_description"], st["model"])
             else:
                 model = new_stage1_model(cfg, start)
+            t_stage = time.time()
             model = run_stage(ctx, "stage1", model, st)
+            stage_seconds = time.time() - t_stage
             if rank == 0:
-                save_model(out / "stage1.model.pt", model, {"stage": "stage1", "steps": cfg.stage1_steps})
+                save_model(out / "stage1.model.pt", model, {"stage": "stage1", "steps": cfg.stage1_steps,
+                                                            "image_size": train_set.size, "data": cfg.data})
             summary["stages"]["stage1"] = evaluate_images(model, Objective(cfg.objective, model, train_set.size,
                                                                            device), val_set, device)  # fmt: skip
+            summary["stages"]["stage1"]["seconds"] = stage_seconds
         if "stage2" in stages:
             st = states["stage2"]
             if st is not None:
@@ -559,11 +569,15 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
                 shapes = reconstruct_all(model.to(device), train_set, device)
                 bases = kmeans_bases(shapes, cfg.num_bases, _seed(cfg.seed, 4))
                 model = new_stage2_model(cfg, model.cpu(), bases)
+            t_stage = time.time()
             model = run_stage(ctx, "stage2", model, st)
+            stage_seconds = time.time() - t_stage
             if rank == 0:
-                save_model(out / "stage2.model.pt", model, {"stage": "stage2", "steps": cfg.stage2_steps})
+                save_model(out / "stage2.model.pt", model, {"stage": "stage2", "steps": cfg.stage2_steps,
+                                                            "image_size": train_set.size, "data": cfg.data})
             summary["stages"]["stage2"] = evaluate_images(model, Objective(cfg.objective, model, train_set.size,
                                                                            device), val_set, device)  # fmt: skip
+            summary["stages"]["stage2"]["seconds"] = stage_seconds
     finally:
         ctx.logger.close()
     summary["seconds"] = time.time() - t0
