@@ -66,7 +66,7 @@ def _backend(renderer: str | Backend | Renderer, tensor: torch.Tensor) -> Render
 
 def rasterize(
     face_vertices: torch.Tensor,
-    textures: torch.Tensor,
+    textures: torch.Tensor | None,
     settings: RasterSettings | None = None,
     renderer: str | Backend | Renderer = "torch",
     **overrides,
@@ -77,7 +77,8 @@ def rasterize(
         face_vertices: (B, F, 3, 3) float32/float64; ``face_vertices[b, f, k] = (x, y, z)`` of corner k,
             x, y in NDC, z the camera depth (larger is farther).
         textures: (B, F, R*R, 3) for ``texture_type="surface"`` or (B, F, 3, 3) for "vertex"; same
-            dtype and device.
+            dtype and device. ``None`` with ``channels="alpha"`` (required otherwise; a tensor
+            there raises ``ValueError``: alpha uses no texture).
         settings: a :class:`RasterSettings`; keyword ``overrides`` replace its fields.
         renderer: backend name ("torch", "warp", "drjit"), a handle from ``renderers.get`` or a
             Renderer instance.
@@ -85,11 +86,21 @@ def rasterize(
     Returns:
         rgba (B, 4, H, W), same dtype and device, differentiable w.r.t. both inputs. Concretely,
         ``rgba[b, :3, r, c]`` is the colour and ``rgba[b, 3, r, c]`` the coverage at the centre of
-        pixel (r, c), row 0 at the top.
+        pixel (r, c), row 0 at the top. With ``channels="alpha"``: alpha (B, 1, H, W),
+        ``alpha[b, 0, r, c]`` equal to that coverage, differentiable w.r.t. face_vertices.
     """
     settings = _settings(settings, overrides)
     dims = validate_face_vertices(face_vertices, settings)
-    validate_textures(textures, face_vertices, settings, dims)
+    if settings.alpha_only:
+        if textures is not None:
+            raise ValueError(
+                "textures: RasterSettings.channels='alpha' computes coverage only and uses no textures; "
+                "pass textures=None (or channels='rgba' for colour)"
+            )
+    elif textures is None:
+        raise ValueError("textures: required with RasterSettings.channels='rgba'; pass channels='alpha' for alpha only")
+    else:
+        validate_textures(textures, face_vertices, settings, dims)
     backend = _backend(renderer, face_vertices)
     return backend.rasterize(face_vertices, textures, settings)
 

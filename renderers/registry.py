@@ -50,6 +50,8 @@ class Renderer(Protocol):
         """face_vertices (B, F, 3, 3), textures (B, F, R*R, 3) or (B, F, 3, 3) -> rgba (B, 4, H, W).
 
         Same dtype and device as the inputs; differentiable w.r.t. both inputs through autograd.
+        With ``settings.channels == "alpha"``: textures is None -> alpha (B, 1, H, W), computed
+        without any RGB work (``RasterSettings`` says what that skips).
         """
         ...
 

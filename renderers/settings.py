@@ -13,6 +13,7 @@ DIST_MODES = ("euclidean", "barycentric", "hard")
 ALPHA_MODES = ("prod", "sum", "hard")
 RGB_MODES = ("softmax", "hard")
 TEXTURE_TYPES = ("surface", "vertex")
+CHANNELS = ("rgba", "alpha")
 
 
 def _positive(name: str, value) -> float:
@@ -47,6 +48,15 @@ class RasterSettings:
         alpha_mode: "prod" | "sum" | "hard".
         rgb_mode: "softmax" | "hard".
         texture_type: "surface" (B, F, R*R, 3) | "vertex" (B, F, 3, 3).
+        channels: what a call computes and returns ("rgba"):
+            - "rgba": the spec's image (B, 4, H, W), RGB then alpha; textures required.
+            - "alpha": the alpha channel only, (B, 1, H, W), equal to channel 3 of "rgba" with
+              the same settings (steps 1-4 of the spec, which no texture or RGB setting changes),
+              and its gradient w.r.t. face_vertices. No textures (pass ``textures=None``); every
+              backend skips the RGB work: no depth, facing or near/far tests, no colour gather,
+              no softmax, no RGB sums and none of their backward. ``rgb_mode``,
+              ``texture_type``, ``background``, ``gamma``, ``bg_eps``, ``near``, ``far`` and
+              ``double_sided`` are then unused (still validated).
         chunk_mb: working memory one chunk of pixel-face pairs may use in the torch backend,
             in MiB (512). Bounds the memory of forward and backward alike.
         max_memory_mb: the largest per-pixel state (output image, accumulators and their
@@ -67,6 +77,7 @@ class RasterSettings:
     alpha_mode: str = "prod"
     rgb_mode: str = "softmax"
     texture_type: str = "surface"
+    channels: str = "rgba"
     chunk_mb: float = 512.0
     max_memory_mb: float = 8192.0
     _hw: tuple[int, int] = field(init=False, repr=False, compare=False, default=(0, 0))
@@ -113,6 +124,7 @@ class RasterSettings:
         _choice("alpha_mode", self.alpha_mode, ALPHA_MODES)
         _choice("rgb_mode", self.rgb_mode, RGB_MODES)
         _choice("texture_type", self.texture_type, TEXTURE_TYPES)
+        _choice("channels", self.channels, CHANNELS)
 
     # Derived quantities -------------------------------------------------------------
     @property
@@ -127,6 +139,16 @@ class RasterSettings:
     def scale(self) -> int:
         """s = min(H, W): the shorter side spans [-1, 1] in NDC."""
         return min(self._hw)
+
+    @property
+    def alpha_only(self) -> bool:
+        """Whether a call computes alpha alone (``channels="alpha"``): output (B, 1, H, W), no textures."""
+        return self.channels == "alpha"
+
+    @property
+    def out_channels(self) -> int:
+        """C of the output (B, C, H, W): 4 for "rgba", 1 for "alpha"."""
+        return 1 if self.alpha_only else 4
 
     @property
     def threshold(self) -> float:

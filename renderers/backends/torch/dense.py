@@ -21,7 +21,8 @@ VALUES_PER_ELEMENT = 200
 
 def _pixel_chunk(fv: torch.Tensor, tex: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor,
                  settings: RasterSettings) -> torch.Tensor:  # fmt: skip
-    """fv (B, F, 3, 3), tex (B, F, T, 3), rows/cols (P,) -> rgba (B, P, 4)."""
+    """fv (B, F, 3, 3), tex (B, F, T, 3) or None, rows/cols (P,) -> rgba (B, P, 4) (alpha (B, P, 1)
+    with ``settings.alpha_only``)."""
     b, f = fv.shape[:2]
     dtype = fv.dtype
     px = binning.pixel_x(cols, settings, dtype).view(1, -1, 1)
@@ -35,7 +36,6 @@ def _pixel_chunk(fv: torch.Tensor, tex: torch.Tensor, rows: torch.Tensor, cols: 
     )
     valid = (z > 0).all(-1)
     t.keep = t.keep & in_box & valid
-    t.rgb_ok = t.rgb_ok & t.keep
     t.inside01 = t.inside01 & t.keep
     # alpha
     if settings.alpha_mode == "prod":
@@ -46,6 +46,9 @@ def _pixel_chunk(fv: torch.Tensor, tex: torch.Tensor, rows: torch.Tensor, cols: 
     else:
         hit = t.keep if settings.dist_mode == "hard" else t.keep & (t.a > 0)
         alpha = hit.any(-1).to(dtype)
+    if settings.alpha_only:
+        return alpha.unsqueeze(-1)
+    t.rgb_ok = t.rgb_ok & t.keep
     # colours of every (pixel, face)
     p = rows.numel()
     face_flat = (torch.arange(b, device=fv.device).view(b, 1, 1) * f + torch.arange(f, device=fv.device)).expand(b, p, f)
@@ -76,7 +79,8 @@ def dense_rasterize(face_vertices: torch.Tensor, textures: torch.Tensor, setting
     """The spec's function, densely: face_vertices (B, F, 3, 3), textures (B, F, T, 3) -> rgba (B, 4, H, W).
 
     With ``pixel_subset`` (P,) flat pixel indices r * W + c, returns (B, 4, P) for those pixels
-    only (used to estimate the dense cost of large cases from a timed subset).
+    only (used to estimate the dense cost of large cases from a timed subset). With
+    ``settings.alpha_only``, textures None and C = 1 channel instead of 4.
     """
     b, f = face_vertices.shape[:2]
     h, w = settings.height, settings.width
@@ -92,4 +96,4 @@ def dense_rasterize(face_vertices: torch.Tensor, textures: torch.Tensor, setting
         else:
             outs.append(_pixel_chunk(face_vertices, textures, r, c, settings))
     out = torch.cat(outs, 1).permute(0, 2, 1)
-    return out if pixel_subset is not None else out.reshape(b, 4, h, w)
+    return out if pixel_subset is not None else out.reshape(b, settings.out_channels, h, w)

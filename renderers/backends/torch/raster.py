@@ -87,7 +87,7 @@ def _stats_pass(chunk: _Chunk, stats: _Stats, settings: RasterSettings, want_shi
             hit = t.keep & (t.a > 0)  # D > 0.5
         else:
             hit = t.keep
-        stats.hits.index_add_(0, p.pixel[hit], torch.ones_like(t.zp[hit]))
+        stats.hits.index_add_(0, p.pixel[hit], torch.ones_like(t.a[hit]))
 
 
 @torch.no_grad()
@@ -99,15 +99,18 @@ def _winner_pass(chunk: _Chunk, stats: _Stats) -> None:
 
 def _accumulate(chunk: _Chunk, textures_flat: torch.Tensor, stats: _Stats, settings: RasterSettings,
                 n_pixels: int, texels: int) -> tuple[torch.Tensor, ...]:  # fmt: skip
-    """Per-pixel sums of one chunk: (alpha_sum (N,), rgb_num (N, 3), rgb_den (N,)) as the modes need."""
+    """Per-pixel sums of one chunk: (alpha_sum (N,), rgb_num (N, 3), rgb_den (N,)) as the modes need;
+    with ``settings.alpha_only`` (alpha_sum, 0, 0)."""
     p, t = chunk.pairs, chunk.terms
-    dtype = t.zp.dtype
-    zeros = torch.zeros(n_pixels, dtype=dtype, device=t.zp.device)
+    dtype = t.a.dtype
+    zeros = torch.zeros(n_pixels, dtype=dtype, device=t.a.device)
     alpha_sum = zeros
     if settings.alpha_mode == "prod" and settings.dist_mode != "hard":
         alpha_sum = zeros.index_add(0, p.pixel, T.neg_log_transmittance(t))
     elif settings.alpha_mode == "sum":
         alpha_sum = zeros.index_add(0, p.pixel, T.coverage(t, settings))
+    if settings.alpha_only:
+        return alpha_sum, 0, 0
     rgb_num = torch.zeros(n_pixels, 3, dtype=dtype, device=t.zp.device)
     rgb_den = zeros
     if settings.rgb_mode == "softmax":
@@ -150,6 +153,8 @@ def _face_ranges(face_vertices: torch.Tensor, settings: RasterSettings) -> list[
 def _statistics(face_vertices, settings, ranges, want_shift, want_hard, first: _Chunk | None = None) -> _Stats:
     """Per-pixel statistics over every chunk; ``first`` is the one chunk already computed, if any."""
     stats = _init_stats(face_vertices, settings, want_shift, want_hard)
+    if not (want_shift or want_hard or _needs_hits(settings)):
+        return stats  # nothing to collect (soft alpha without RGB): no pass over the pairs
 
     def chunk(rng) -> _Chunk:
         return first if first is not None else _chunk(face_vertices.detach(), settings, rng)
@@ -162,15 +167,21 @@ def _statistics(face_vertices, settings, ranges, want_shift, want_hard, first: _
     return stats
 
 
-def rasterize(face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
-    """face_vertices (B, F, 3, 3), textures (B, F, T, 3) -> rgba (B, 4, H, W) (see ``renderers.rasterize``)."""
+def rasterize(face_vertices: torch.Tensor, textures: torch.Tensor | None, settings: RasterSettings) -> torch.Tensor:
+    """face_vertices (B, F, 3, 3), textures (B, F, T, 3) -> rgba (B, 4, H, W) (see ``renderers.rasterize``).
+
+    With ``settings.alpha_only``: textures None -> alpha (B, 1, H, W), from the same pairs, terms
+    and sums as the alpha of the full path (bit-identical to it), with no statistics pass for
+    RGB (only hard alpha's hit counts), no depth and no RGB sums.
+    """
     b, f = face_vertices.shape[:2]
     h, w = settings.height, settings.width
     n = b * h * w
-    texels = textures.shape[2]
-    textures_flat = textures.reshape(-1, 3)
-    want_shift = settings.rgb_mode == "softmax"
-    want_hard = settings.rgb_mode == "hard"
+    alpha_only = settings.alpha_only
+    texels = 0 if alpha_only else textures.shape[2]
+    textures_flat = face_vertices.new_zeros(0, 3) if alpha_only else textures.reshape(-1, 3)
+    want_shift = settings.rgb_mode == "softmax" and not alpha_only
+    want_hard = settings.rgb_mode == "hard" and not alpha_only
     ranges = _face_ranges(face_vertices, settings)
     if len(ranges) == 1:
         only = _chunk(face_vertices, settings, ranges[0])
@@ -194,6 +205,12 @@ def rasterize(face_vertices: torch.Tensor, textures: torch.Tensor, settings: Ras
         alpha = alpha_sum / f
     else:
         alpha = (stats.hits > 0).to(face_vertices.dtype)
+    if alpha_only:
+        if not alpha.requires_grad and face_vertices.requires_grad:
+            # hard alpha is piecewise constant: attached to the graph with its zero gradient, as the
+            # full path's alpha channel (and every other backend's output) is
+            alpha = alpha + face_vertices.reshape(-1)[0] * 0.0
+        return alpha.reshape(b, 1, h, w)
     # rgb (step 8)
     bg = torch.tensor(settings.background, dtype=face_vertices.dtype, device=face_vertices.device)
     if want_shift:

@@ -33,9 +33,10 @@ class PairTerms:
     a: torch.Tensor  # sigmoid argument of the coverage (only meaningful where keep)
     keep: torch.Tensor  # bool: not skipped (steps 1 and 3)
     inside01: torch.Tensor  # bool: all w in [0, 1] (hard coverage, hard RGB)
-    zp: torch.Tensor  # interpolated depth (step 5)
-    wn: torch.Tensor  # (..., 3) clipped, normalized barycentrics w'
-    rgb_ok: torch.Tensor  # bool: keep, near <= zp <= far and facing passed (reaches RGB)
+    # the RGB terms (steps 5, 6); None with settings.alpha_only, where nothing reads them
+    zp: torch.Tensor | None  # interpolated depth (step 5)
+    wn: torch.Tensor | None  # (..., 3) clipped, normalized barycentrics w'
+    rgb_ok: torch.Tensor | None  # bool: keep, near <= zp <= far and facing passed (reaches RGB)
 
 
 def _cross(ax, ay, bx, by):
@@ -61,7 +62,8 @@ def _segment_d2(ax, ay, bx, by, px, py):
 def pair_terms(v: torch.Tensor, px: torch.Tensor, py: torch.Tensor, settings: RasterSettings) -> PairTerms:
     """v (..., 3, 3) face corners (x, y, z); px, py (...) pixel centres -> :class:`PairTerms`.
 
-    The grown-box test of step 1 is not applied here (the caller culls by it).
+    The grown-box test of step 1 is not applied here (the caller culls by it). With
+    ``settings.alpha_only`` the depth, w' and the RGB tests (steps 5, 6) are not computed.
     """
     x0, y0, z0 = v[..., 0, 0], v[..., 0, 1], v[..., 0, 2]
     x1, y1, z1 = v[..., 1, 0], v[..., 1, 1], v[..., 1, 2]
@@ -90,6 +92,8 @@ def pair_terms(v: torch.Tensor, px: torch.Tensor, py: torch.Tensor, settings: Ra
     else:  # hard
         keep = inside01
         a = torch.full_like(w0, float("inf"))
+    if settings.alpha_only:
+        return PairTerms(a=a, keep=keep, inside01=inside01, zp=None, wn=None, rgb_ok=None)
     wc = w.clamp(0.0, 1.0)
     wn = wc / wc.sum(dim=-1, keepdim=True).clamp(min=WSUM_EPS)
     z = torch.stack((z0, z1, z2), dim=-1)
@@ -103,7 +107,7 @@ def pair_terms(v: torch.Tensor, px: torch.Tensor, py: torch.Tensor, settings: Ra
 def coverage(terms: PairTerms, settings: RasterSettings) -> torch.Tensor:
     """D = sigmoid(a) (1 for hard coverage), zero where skipped. Shape (...)."""
     if settings.dist_mode == "hard":
-        return terms.keep.to(terms.zp.dtype)
+        return terms.keep.to(terms.a.dtype)
     return torch.where(terms.keep, torch.sigmoid(terms.a), torch.zeros_like(terms.a))
 
 

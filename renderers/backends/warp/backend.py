@@ -259,10 +259,13 @@ def _texel_side(textures: torch.Tensor | None, settings: RasterSettings) -> int:
 
 
 def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSettings, rgb_mode: str | None = None):
-    """Run the forward kernel. fv (B, F, 3, 3) contiguous, tex (B, F, T, 3) contiguous or None (z-buffer).
+    """Run the forward kernel. fv (B, F, 3, 3) contiguous, tex (B, F, T, 3) contiguous or None (z-buffer,
+    alpha only). ``rgb_mode`` given (the z-buffer's "hard"): the RGB work runs in that mode, whatever
+    ``settings.channels``; otherwise ``settings.alpha_only`` skips it.
 
-    Returns rgba (B, 4, H, W), acc, shift, den (B*H*W,) of fv's dtype, winner (B*H*W,) int32, depth (B*H*W,)
-    and the call's :class:`_Setup` (boxes and pixel ranges, reused by the backward).
+    Returns rgba (B, C, H, W) (C = 4, or 1 for alpha only), acc, shift, den (B*H*W,) of fv's dtype,
+    winner (B*H*W,) int32, depth (B*H*W,) and the call's :class:`_Setup` (boxes and pixel ranges,
+    reused by the backward).
     """
     b, f = fv.shape[:2]
     h, w = settings.height, settings.width
@@ -273,7 +276,8 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     setup = _Setup(fv, settings, launch, kern)
     bins = setup.bins
     n_pix = b * h * w
-    rgba = torch.empty((b, 4, h, w), dtype=dt, device=dev)
+    channels = 4 if rgb_mode is not None else settings.out_channels
+    rgba = torch.empty((b, channels, h, w), dtype=dt, device=dev)
     acc, shift, den, depth = (torch.empty(n_pix, dtype=dt, device=dev) for _ in range(4))
     winner = torch.empty(n_pix, dtype=torch.int32, device=dev)
     texels = tex.shape[2] if tex is not None else 3
@@ -289,32 +293,33 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     scalars = [
         f, h, w, s.scale, bins.tiles_x, bins.tiles_y, bins.tile_size, texels, _texel_side(tex, s),
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near, s.bg_eps,
-        _background(kern, s.background), dist, alpha, rgb, tmode, ds, int(tex is not None),
+        _background(kern, s.background), dist, alpha, rgb, tmode, ds, int(tex is not None), channels,
     ]  # fmt: skip
     launch(kern["forward"], _pixel_bounds(bins, b, s, dev), lambda lo: arrays + scalars + [lo] + outputs)
     return rgba, acc, shift, den, winner, depth, setup
 
 
 def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor, max_rows: int):
-    """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex).
+    """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex, None for alpha only).
 
     saved: (rgba, acc, shift, den, winner, boxes, ranges) of the forward; max_rows: the most rows
-    of any face's pixel range."""
+    of any face's pixel range. tex None with ``settings.alpha_only`` (grad_rgba (B, 1, H, W))."""
     rgba, acc, shift, den, winner, boxes, ranges = saved
     b, f = fv.shape[:2]
     dev, dt = fv.device, fv.dtype
     kern = K.kernels(_scalar(dt))
     grad_fv = torch.zeros_like(fv)
-    grad_tex = torch.zeros_like(tex)
-    texels = tex.shape[2]
+    grad_tex = torch.zeros_like(tex) if tex is not None else _dummy(dt, dev)  # (the kernel writes no texel then)
+    tex_in = tex if tex is not None else _dummy(dt, dev)
+    texels = tex.shape[2] if tex is not None else 3
     s = settings
     T = _scalar(dt)
     dist, alpha, rgb, tmode, ds = mode_codes(s)
-    head = [_wp(fv.reshape(-1), T), _wp(boxes, T), _wp(tex.reshape(-1), T), _wp(ranges, wp.int32)]
+    head = [_wp(fv.reshape(-1), T), _wp(boxes, T), _wp(tex_in.reshape(-1), T), _wp(ranges, wp.int32)]
     scalars = [
         f, s.height, s.width, s.scale, texels, _texel_side(tex, s),
         s.sigma, s.gamma, s.threshold, s.near, s.far, s.far - s.near,
-        dist, alpha, rgb, tmode, ds,
+        dist, alpha, rgb, tmode, ds, s.out_channels,
     ]  # fmt: skip
     grad_rgba = grad_rgba.contiguous()  # (kept referenced until the launch: descriptors hold no reference)
     tail = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32),
@@ -325,7 +330,7 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor,
     bands = max(-(-max_rows // rows), 1)
     _Launcher(dev)(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev),
                    lambda lo: head + scalars + [lo, rows] + tail, outer=bands)  # fmt: skip
-    return grad_fv, grad_tex
+    return grad_fv, (grad_tex if tex is not None else None)
 
 
 def _rows_per_thread(height: int, device: torch.device) -> int:
@@ -374,6 +379,28 @@ class _Rasterize(torch.autograd.Function):
         )
 
 
+class _RasterizeAlpha(torch.autograd.Function):
+    """face_vertices (B, F, 3, 3) -> alpha (B, 1, H, W) (``settings.alpha_only``): the same kernels
+    with the RGB work switched off, the same hand-written backward of the coverage."""
+
+    @staticmethod
+    def forward(ctx, face_vertices, settings):
+        fv = face_vertices.detach().contiguous()
+        alpha, acc, shift, den, winner, _, setup = _forward(fv, None, settings)
+        ctx.settings, ctx.max_rows = settings, setup.max_rows
+        ctx.save_for_backward(fv, alpha, acc, shift, den, winner, setup.boxes, setup.ranges)
+        return alpha
+
+    @staticmethod
+    def backward(ctx, grad_alpha):
+        refuse_double_backward("warp")
+        fv, *saved = ctx.saved_tensors
+        if not ctx.needs_input_grad[0]:
+            return None, None
+        grad_fv, _ = _backward(fv, None, ctx.settings, saved, grad_alpha, ctx.max_rows)
+        return grad_fv, None
+
+
 class WarpRenderer:
     """The ``"warp"`` backend (see the package docstring)."""
 
@@ -388,8 +415,11 @@ class WarpRenderer:
 
         Same dtype and device as the inputs; differentiable w.r.t. both through autograd.
         Concretely, ``rgba[b, :3, r, c]`` is the colour and ``rgba[b, 3, r, c]`` the alpha at the
-        centre of pixel (r, c), row 0 at the top.
+        centre of pixel (r, c), row 0 at the top. With ``settings.alpha_only``: textures None ->
+        alpha (B, 1, H, W), differentiable w.r.t. face_vertices.
         """
+        if settings.alpha_only:
+            return _RasterizeAlpha.apply(face_vertices, settings)
         return _Rasterize.apply(face_vertices, textures, settings)
 
     def zbuffer(self, face_vertices: torch.Tensor, settings: RasterSettings) -> tuple[torch.Tensor, torch.Tensor]:

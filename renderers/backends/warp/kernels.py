@@ -151,9 +151,9 @@ def _build_kernels(T):
         return px >= boxes[o] and px <= boxes[o + 1] and py >= boxes[o + 2] and py <= boxes[o + 3]
 
     @wp.func
-    def pair_fwd(v0: vec3, v1: vec3, v2: vec3, px: T, py: T, thr: T, sigma: T, dist_mode: int):
+    def pair_fwd(v0: vec3, v1: vec3, v2: vec3, px: T, py: T, thr: T, sigma: T, dist_mode: int, want_depth: int):
         """Steps 2-5 for a pixel-face pair inside the grown box -> keep, inside01, a, w' (vec3), z_p,
-        doubled signed area."""
+        doubled signed area. Without ``want_depth`` (alpha only) w' and z_p are 0, not computed."""
         x0 = v0[0]
         y0 = v0[1]
         x1 = v1[0]
@@ -190,12 +190,15 @@ def _build_kernels(T):
         else:
             if inside01 == 0:
                 keep = 0
-        wc0 = wp.clamp(w0, zero, one)
-        wc1 = wp.clamp(w1, zero, one)
-        wc2 = wp.clamp(w2, zero, one)
-        sc = wp.max(wc0 + wc1 + wc2, T(WSUM_EPS))
-        wn = vec3(wc0 / sc, wc1 / sc, wc2 / sc)
-        zp = one / wp.max(wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2], T(ZINV_EPS))
+        wn = vec3(zero, zero, zero)
+        zp = zero
+        if want_depth != 0:
+            wc0 = wp.clamp(w0, zero, one)
+            wc1 = wp.clamp(w1, zero, one)
+            wc2 = wp.clamp(w2, zero, one)
+            sc = wp.max(wc0 + wc1 + wc2, T(WSUM_EPS))
+            wn = vec3(wc0 / sc, wc1 / sc, wc2 / sc)
+            zp = one / wp.max(wn[0] / v0[2] + wn[1] / v1[2] + wn[2] / v2[2], T(ZINV_EPS))
         return keep, inside01, a, wn, zp, area
 
     @wp.func
@@ -481,6 +484,7 @@ def _build_kernels(T):
         tex_mode: int,
         double_sided: int,
         has_tex: int,
+        channels: int,
         pixel_offset: int,
         rgba: wp.array(dtype=T),
         acc_out: wp.array(dtype=T),
@@ -500,6 +504,10 @@ def _build_kernels(T):
         end = int(offsets[tile + 1])
         px = T(2 * c + 1 - width) / T(scale)
         py = T(height - 1 - 2 * r) / T(scale)
+        # channels 4: RGBA; 1: alpha only (no depth, no RGB tests, sums or colour)
+        rgb_on = int(0)  # noqa: UP018
+        if channels == 4:
+            rgb_on = 1
         # one pass: alpha, softmax sums with their shift, hard winner
         acc = zero  # L (prod) or sum of D (sum)
         # any face kept (prod with hard coverage) / any D > 0.5 (hard alpha)
@@ -521,7 +529,7 @@ def _build_kernels(T):
             v0 = load_corner(fv, base, 0)
             v1 = load_corner(fv, base, 1)
             v2 = load_corner(fv, base, 2)
-            keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode)
+            keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode, rgb_on)
             if keep == 0:
                 continue
             d = one
@@ -537,7 +545,7 @@ def _build_kernels(T):
             else:
                 if d > T(0.5):
                     hit = 1
-            if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
+            if rgb_on != 0 and reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
                 if rgb_mode == SOFTMAX:
                     zt = (far - zp) / far_minus_near
                     if zt > shift:
@@ -564,16 +572,17 @@ def _build_kernels(T):
             alpha = acc / T(n_faces)
         else:
             alpha = T(hit)
-        colour = background
-        if rgb_mode == SOFTMAX:
-            colour = num / den
-        elif best_f >= 0 and has_tex != 0:
-            colour = face_colour(tex, (b * n_faces + best_f) * texels * 3, best_wn, tex_mode, tex_r)
-        o = (b * 4) * hw + rem
-        rgba[o] = colour[0]
-        rgba[o + hw] = colour[1]
-        rgba[o + 2 * hw] = colour[2]
-        rgba[o + 3 * hw] = alpha
+        o = (b * channels) * hw + rem
+        if rgb_on != 0:
+            colour = background
+            if rgb_mode == SOFTMAX:
+                colour = num / den
+            elif best_f >= 0 and has_tex != 0:
+                colour = face_colour(tex, (b * n_faces + best_f) * texels * 3, best_wn, tex_mode, tex_r)
+            rgba[o] = colour[0]
+            rgba[o + hw] = colour[1]
+            rgba[o + 2 * hw] = colour[2]
+        rgba[o + (channels - 1) * hw] = alpha
         acc_out[pix] = acc
         shift_out[pix] = shift
         den_out[pix] = den
@@ -606,6 +615,7 @@ def _build_kernels(T):
         rgb_mode: int,
         tex_mode: int,
         double_sided: int,
+        channels: int,
         face_offset: int,
         rows_per_thread: int,
         rgba: wp.array(dtype=T),
@@ -639,20 +649,23 @@ def _build_kernels(T):
         g1 = vec3(zero, zero, zero)
         g2 = vec3(zero, zero, zero)
         hw = height * width
+        # channels 4: RGBA; 1: alpha only (coverage gradients alone, no texture gradients)
+        rgb_on = int(0)  # noqa: UP018
+        if channels == 4:
+            rgb_on = 1
         for r in range(ra, rb + 1):
             py = T(height - 1 - 2 * r) / T(scale)
             for c in range(c0, c1 + 1):
                 px = T(2 * c + 1 - width) / T(scale)
                 if not in_box(boxes, bf, px, py):
                     continue
-                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode)
+                keep, inside01, a, wn, zp, area = pair_fwd(v0, v1, v2, px, py, thr, sigma, dist_mode, rgb_on)
                 if keep == 0:
                     continue
                 rem = r * width + c
                 pix = b * hw + rem
-                o = (b * 4) * hw + rem
-                g_alpha = grad_rgba[o + 3 * hw]
-                g_rgb = vec3(grad_rgba[o], grad_rgba[o + hw], grad_rgba[o + 2 * hw])
+                o = (b * channels) * hw + rem
+                g_alpha = grad_rgba[o + (channels - 1) * hw]
                 d = one
                 if dist_mode != HARD_COVERAGE:
                     d = sigmoid_(a)
@@ -665,7 +678,8 @@ def _build_kernels(T):
                         ga = g_alpha * wp.exp(acc_in[pix]) * d
                     elif alpha_mode == SUM:
                         ga = g_alpha * d * (one - d) / T(n_faces)
-                if reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
+                if rgb_on != 0 and reaches_rgb(keep, zp, area, near, far, double_sided) != 0:
+                    g_rgb = vec3(grad_rgba[o], grad_rgba[o + hw], grad_rgba[o + 2 * hw])
                     if rgb_mode == SOFTMAX:
                         den = den_in[pix]
                         e = wp.exp(((far - zp) / far_minus_near - shift_in[pix]) / gamma)
@@ -679,7 +693,9 @@ def _build_kernels(T):
                         gc = g_rgb * (wgt / den)
                     elif winner_in[pix] == f:
                         gc = g_rgb
-                if tex_mode == VERTEX:
+                if rgb_on == 0:
+                    pass  # alpha only: no colour, no texture gradient
+                elif tex_mode == VERTEX:
                     for k in range(3):
                         t = tbase + 3 * k
                         gwn[k] = gc[0] * tex[t] + gc[1] * tex[t + 1] + gc[2] * tex[t + 2]
