@@ -61,6 +61,21 @@ def test_smooth_flags_a_jump_and_a_kink_within_the_step(offset):
         assert ok.tolist() == [True, False, False]
 
 
+@pytest.mark.parametrize("backend", AVAILABLE)
+def test_winner_unchanged_flags_a_swapped_winner(backend):
+    """Two copies of one triangle at one depth; u moves copy 0 back and copy 1 forward: the winner is 1 at
+    +h and 0 at -h on every covered pixel (RGB channels), and nothing changes where neither covers."""
+    settings = renderers.RasterSettings(image_size=8, rgb_mode="hard")
+    tri = torch.tensor([[-0.9, -0.9, 2.0], [0.9, -0.9, 2.0], [0.0, 0.9, 2.0]], dtype=F64)
+    fv = tri.expand(1, 2, 3, 3).clone()
+    u = torch.zeros_like(fv)
+    u[0, 0, :, 2], u[0, 1, :, 2] = 1.0, -1.0
+    same = gradcheck.winner_unchanged(backend, fv, u, 1e-6, settings)
+    covered = renderers.zbuffer(fv, settings, renderer=backend)[1] >= 0
+    assert covered.any() and not covered.all()
+    assert torch.equal(same[:, :3], ~covered.unsqueeze(1).expand(-1, 3, -1, -1)) and same[:, 3].all()
+
+
 # --- correct backends agree on the soup, an icosphere and the cow ------------------------------------
 
 
@@ -154,6 +169,11 @@ def test_wrong_gradient_disagrees_with_finite_differences(wrt, how):
     assert not ok
     for r in _fd_rows(rows):
         assert r["ok"] == (wrt not in r["pair"]), gradcheck.format_table(rows)
+
+
+def test_wrong_float32_gradient_disagrees():
+    rows, ok = gradcheck.run([WrongGradient("positions", scale=1.01)], None, torch.float32, 16, 0, ["softmax-prod-vertex"])
+    assert not ok and [r["ok"] for r in _fd_rows(rows)] == [False, True], gradcheck.format_table(rows)
 
 
 def test_wrong_gradient_disagrees_on_the_icosphere(icosphere):

@@ -9,13 +9,14 @@ takes it only where the scene makes it one:
 - positions: surface textures are made constant per face, so no texel choice changes a value;
   output elements whose z-buffer winner differs at +h and -h (hard RGB) are dropped, and so is
   every element whose central differences at steps h and h/2 disagree (a jump or a kink within
-  [-h, h]: culling box, skip threshold, facing flip, clipping of w, a texel or winner change
-  the z-buffer does not see). The backend's gradient is then taken for the upstream gradient
-  with those elements zeroed, so both sides cover the same elements.
+  [-h, h]: culling box, skip threshold, facing flip, clipping of w, a winner change the
+  z-buffer does not see). The backend's gradient is then taken for the upstream gradient with
+  those elements zeroed, so both sides cover the same elements. (A kink exactly at the
+  unperturbed point gives both differences the mean slope and is not seen: a measure-zero case.)
 - textures: positions are fixed; no discrete choice depends on the textures and the output is
-  linear in them, so nothing is dropped.
+  affine in them, so nothing is dropped.
 
-A backend's gradient that is wrong still fails: dropping depends only on the forward values.
+A backend's gradient that is wrong still fails: what is dropped depends only on forward values.
 """
 
 from __future__ import annotations
@@ -36,7 +37,13 @@ MODES = {
     "double-sided": dict(double_sided=True),
 }
 
-TOLERANCE = {torch.float64: dict(fwd=1e-9, grad=1e-7, fd=1e-4), torch.float32: dict(fwd=2e-4, grad=2e-3, fd=5e-2)}
+# fd rows (quotients in float64 for both dtypes, see fd_dtype): on the soup, the icosphere and the cow the position
+# rows reach 1.2e-7 for float64 gradients and 1.9e-5 for float32 ones, the texture rows (exact up to rounding)
+# 1.3e-9 and 5.6e-6; a gradient scaled by 1.01 gives ~1e-2.
+TOLERANCE = {
+    torch.float64: dict(fwd=1e-9, grad=1e-7, positions=1e-5, textures=1e-6),
+    torch.float32: dict(fwd=2e-4, grad=2e-3, positions=1e-3, textures=1e-4),
+}
 
 
 @dataclass(frozen=True)
@@ -166,24 +173,32 @@ class DirectionResult:
         return abs(self.numeric - self.analytic) / self.scale if self.scale > 0 else 0.0
 
 
+def fd_dtype(renderer, dtype: torch.dtype) -> torch.dtype:
+    """The dtype the difference quotients are taken in: float64 wherever the backend computes it (a
+    float32 gradient is checked against float64 differences of the same function), else ``dtype``."""
+    return torch.float64 if renderers.get(renderer).supports_float64 else dtype
+
+
 def _result(numeric_elems, upstream, grad, u, outputs, dropped) -> DirectionResult:
     """numeric_elems (B, 4, H, W) the quotient per output element, upstream (B, 4, H, W) with dropped
-    elements zeroed, grad the backend's gradient for that upstream (shape of u)."""
-    numeric = float((upstream * numeric_elems).sum())
-    return DirectionResult(numeric=numeric, analytic=float((grad * u).sum()), scale=max(float(grad.norm()),
-                           abs(numeric)), outputs=outputs, nonzero=int(((numeric_elems != 0) & (upstream != 0))
-                           .sum()), dropped=dropped)  # fmt: skip
+    elements zeroed, grad the backend's gradient for that upstream (shape of u); sums in float64."""
+    numeric = float((upstream.double() * numeric_elems.double()).sum())
+    return DirectionResult(numeric=numeric, analytic=float((grad.double() * u.double()).sum()),
+                           scale=max(float(grad.double().norm()), abs(numeric)), outputs=outputs,
+                           nonzero=int(((numeric_elems != 0) & (upstream != 0)).sum()), dropped=dropped)  # fmt: skip
 
 
-def position_direction(renderer, graph: Graph, settings, upstream, u, fd) -> DirectionResult:
+def position_direction(renderer, graph: Graph, settings, upstream, u) -> DirectionResult:
     """Finite differences of <rgba, upstream> along u (B, F, 3, 3) in graph's face_vertices, its textures
     fixed; elements across a discrete choice are dropped from both sides."""
-    fv, tex, h = graph.fv.detach(), graph.tex.detach(), fd.step
-    d_h, d_h2 = central_differences(lambda xs: _forward_many(renderer, settings, [(x, tex) for x in xs]), fv, u, h)
+    dt = fd_dtype(renderer, graph.fv.dtype)
+    fd, fv, tex, u_fd = FD[dt], graph.fv.detach().to(dt), graph.tex.detach().to(dt), u.to(dt)
+    d_h, d_h2 = central_differences(lambda xs: _forward_many(renderer, settings, [(x, tex) for x in xs]),
+                                    fv, u_fd, fd.step)  # fmt: skip
     keep = torch.ones_like(d_h, dtype=torch.bool)
     dropped = {}
     if settings.rgb_mode == "hard":
-        same = winner_unchanged(renderer, fv, u, h, settings)
+        same = winner_unchanged(renderer, fv, u_fd, fd.step, settings)
         dropped["winner changed"] = int((~same).sum())
         keep &= same
     ok = smooth(d_h, d_h2, fd)
@@ -193,12 +208,13 @@ def position_direction(renderer, graph: Graph, settings, upstream, u, fd) -> Dir
     return _result(richardson(d_h, d_h2), masked, graph.grads(masked)[0], u, d_h.numel(), dropped)
 
 
-def texture_direction(renderer, graph: Graph, settings, upstream, u, fd) -> DirectionResult:
+def texture_direction(renderer, graph: Graph, settings, upstream, u) -> DirectionResult:
     """Finite differences of <rgba, upstream> along u (shape of the textures), positions fixed. No discrete
     choice depends on the textures and the output is affine in them: nothing drops, the central
     difference at h is exact up to rounding."""
-    fv, tex, h = graph.fv.detach(), graph.tex.detach(), fd.step
-    plus, minus = _forward_many(renderer, settings, [(fv, tex + h * u), (fv, tex - h * u)])
+    dt = fd_dtype(renderer, graph.fv.dtype)
+    fv, tex, u_fd, h = graph.fv.detach().to(dt), graph.tex.detach().to(dt), u.to(dt), FD[dt].step
+    plus, minus = _forward_many(renderer, settings, [(fv, tex + h * u_fd), (fv, tex - h * u_fd)])
     return _result((plus - minus) / (2 * h), upstream, graph.grads(upstream)[1], u, plus.numel(), {})
 
 
@@ -236,7 +252,7 @@ def run(backends: list, mesh: str | None, dtype: torch.dtype, image_size: int, s
     if unknown:
         raise ValueError(f"modes: unknown {unknown}; known: {list(MODES)}")
     rows = []
-    tol, fd = TOLERANCE[dtype], FD[dtype]
+    tol, fd = TOLERANCE[dtype], FD[dtype]  # fd: only the direction counts here
     for mode_name in modes or list(MODES):
         settings = renderers.RasterSettings(image_size=image_size, sigma=2e-3, gamma=2e-2, **MODES[mode_name])
         fv = scene(mesh, dtype, seed)
@@ -253,10 +269,10 @@ def run(backends: list, mesh: str | None, dtype: torch.dtype, image_size: int, s
             base = Graph(b, fv, tex, settings)
             res[name] = (base.out.detach(), *base.grads(upstream))
             flat_graph = base if flat is tex else Graph(b, fv, flat, settings)
-            pos = [position_direction(b, flat_graph, settings, upstream, u, fd) for u in u_pos]
-            rows.append(_fd_row(mode_name, name, "positions", pos, tol["fd"]))
-            txt = [texture_direction(b, base, settings, upstream, u, fd) for u in u_tex]
-            rows.append(_fd_row(mode_name, name, "textures", txt, tol["fd"]))
+            pos = [position_direction(b, flat_graph, settings, upstream, u) for u in u_pos]
+            rows.append(_fd_row(mode_name, name, "positions", pos, tol["positions"]))
+            txt = [texture_direction(b, base, settings, upstream, u) for u in u_tex]
+            rows.append(_fd_row(mode_name, name, "textures", txt, tol["textures"]))
         for a, b in itertools.combinations(list(res), 2):
             rows.append(_pair_row(mode_name, a, b, res[a], res[b], tol))
     return rows, all(r["ok"] for r in rows)
@@ -266,7 +282,7 @@ def _checked(r: dict) -> str:
     """What a row compared, in words."""
     if "directions" not in r:
         return f"{r['outputs']} outputs, {r['gradients']} gradient entries"
-    drops = ", ".join(f"{n} {why}" for why, n in r["dropped"].items() if n) or "none"
+    drops = ", ".join(f"{n} {why}" for why, n in r["dropped"].items()) or "none"  # every test that ran, 0s too
     return (f"{r['directions']} dir x {r['outputs'] // r['directions']} outputs: {r['compared']} compared "
             f"({r['nonzero']} nonzero), dropped: {drops}")  # fmt: skip
 
@@ -277,11 +293,12 @@ def _num(x, width: int) -> str:
 
 NOTES = """\
 fd rows: <rgba, random upstream> differentiated along random directions u (entries N(0, 1)); grad rel =
-  |fd - grad . u| / max(|grad|_2, |fd|), worst direction; fd = Richardson of central differences at h, h/2.
+  |fd - grad . u| / max(|grad|_2, |fd|), worst direction; fd = Richardson of central differences at h, h/2,
+  taken in float64 whatever --dtype (the gradient under test is that of --dtype).
   positions: surface textures constant per face (no texel choice changes a value); dropped where the
   z-buffer winner differs at +h and -h (hard rgb), or where the differences at h and h/2 disagree (not
   smooth: culling box, facing flip, clipping kink); the gradient is taken with those elements' upstream zeroed.
-  textures: positions fixed, nothing dropped (the output is linear in the textures)."""
+  textures: positions fixed, nothing dropped (no discrete choice depends on them; the output is affine in them)."""
 
 
 def format_table(rows: list[dict]) -> str:
