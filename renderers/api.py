@@ -122,6 +122,8 @@ def zbuffer(
         gradient flows through either. Ties go to the lowest face index.
     """
     settings = _settings(settings, overrides)
+    if settings.alpha_only:  # the z-buffer needs depth: the channels setting is not about it
+        settings = settings.replace(channels="rgba")
     validate_face_vertices(face_vertices, settings)
     backend = _backend(renderer, face_vertices)
     with torch.no_grad():

@@ -65,9 +65,8 @@ class MeshRenderer(torch.nn.Module):
         get(renderer)  # fail early, with the list of available backends
         self.settings = settings
         self.renderer = renderer
-        # silhouettes need alpha only, which neither rgb_mode nor the textures change (spec step 4);
-        # vertex textures and softmax RGB are the cheapest RGB work every backend accepts
-        self._silhouette_settings = settings.replace(texture_type="vertex", rgb_mode="softmax")
+        # silhouettes need alpha only (spec steps 1-4): every backend's alpha-only path
+        self._silhouette_settings = settings.replace(channels="alpha")
         self._faces_ok: tuple | None = None
 
     def extra_repr(self) -> str:
@@ -176,16 +175,14 @@ class MeshRenderer(torch.nn.Module):
             ``out[n, r, c] == forward(verts, faces, textures, camera)[n, 3, r, c]`` for any textures
             (alpha depends on no texture or RGB mode).
 
-        No backend has an alpha-only path today (their RGB passes always run), so this does the
-        cheapest correct thing: vertex textures of zeros (3 colours per face instead of R*R
-        texels) with ``rgb_mode="softmax"`` (cheaper than "hard" in the torch backend, and the
-        mode drjit's hand-written backward covers), the other settings unchanged, RGB discarded;
-        the RGB channels get no upstream gradient.
+        It renders with the settings' ``channels="alpha"`` (``renderers.RasterSettings``): every
+        backend computes the coverage alone, with no depth, colour, softmax or RGB backward. The
+        torch and warp backends give bit for bit the alpha and alpha gradients of :meth:`forward`;
+        drjit the same to float rounding (its sums use atomics).
         """
         with _no_autocast(verts):
             fv = self._face_vertices(verts, faces, camera)
-            zeros = fv.new_zeros(fv.shape)  # (N, F, 3, 3), contiguous (backends read raw memory)
-            return rasterize(fv, zeros, self._silhouette_settings, renderer=self.renderer)[:, 3]
+            return rasterize(fv, None, self._silhouette_settings, renderer=self.renderer)[:, 0]
 
     def zbuffer(self, verts: torch.Tensor, faces: torch.Tensor, camera) -> tuple[torch.Tensor, torch.Tensor]:
         """Hard z-buffer of the meshes (``renderers.zbuffer``), no gradient.

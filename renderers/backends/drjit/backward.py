@@ -1,8 +1,10 @@
 """A hand-written backward pass of the common modes, one kernel over the pixel-face pairs.
 
 Covered (:func:`supported`): ``dist_mode="euclidean"``, ``alpha_mode`` "prod" or "sum",
-``rgb_mode="softmax"``, both texture types, either facing. Every other mode combination keeps
-Dr.Jit's reverse-mode AD (``renderer._Forward``).
+``rgb_mode="softmax"``, both texture types, either facing; for ``channels="alpha"``
+(:func:`supported_alpha`, :func:`alpha_backward`) euclidean with prod or sum alpha, whatever the
+RGB settings: the alpha-only pair kernel alone. Every other mode combination keeps Dr.Jit's
+reverse-mode AD (``renderer._Forward``, ``renderer._AlphaForward``).
 
 The forward pass (``passes.forward``, without AD) leaves per-pixel sums behind
 (:class:`passes.PixelState`: L = -sum softplus or sum D, the softmax shift m, the denominator
@@ -47,13 +49,21 @@ def supported(settings) -> bool:
     )
 
 
+def supported_alpha(settings) -> bool:
+    """The modes whose alpha-only backward (``channels="alpha"``) is hand-written."""
+    return settings.dist_mode == "euclidean" and settings.alpha_mode in ("prod", "sum")
+
+
+def alpha_factor(ga, acc, settings, n_faces_f):
+    """Per pixel, dLoss/dL = gA exp(L) (prod; L = acc = -sum softplus) or dLoss/d(sum D) = gA / F
+    (sum) from the alpha gradient gA. n_faces_f: F as an opaque Float."""
+    return ga * dr.exp(acc) if settings.alpha_mode == "prod" else ga / n_faces_f
+
+
 def pixel_factors(t, st, grads, settings, n_faces_f):
     """Per-pixel factors of the pair backward (one small kernel). n_faces_f: F as an opaque Float."""
     gr, gg, gb, ga = grads
-    if settings.alpha_mode == "prod":
-        ka = ga * dr.exp(st.acc)
-    else:
-        ka = ga / n_faces_f
+    ka = alpha_factor(ga, st.acc, settings, n_faces_f)
     inv = 1.0 / st.s0
     u = (gr * inv, gg * inv, gb * inv)
     wv = (gr * st.rgb[0] + gg * st.rgb[1] + gb * st.rgb[2]) * inv
@@ -106,6 +116,29 @@ def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Di
     out = list(run(_backward_phase, static, fv, tex, st.pairs, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
                    st.rgb, g, c, dims, widths=widths))  # fmt: skip
     return (out.pop(0) if want_fv else None), (out.pop(0) if want_tex else None)
+
+
+def _alpha_backward_phase(static, fv, pairs: PairArrays, sel, acc, g, c: Consts, dims: Dims):
+    """The alpha-only backward as a frozen phase: (grad of fv,) from g, the flat (B, 1, H, W)
+    alpha gradient, over the kept pairs ``sel``: coverage terms only (``_alpha_pairs``)."""
+    t, modes, n_pixels, n_fv = static
+    gfv = dr.zeros(t.Float, n_fv)
+    dr.make_opaque(gfv)
+    ka = alpha_factor(g, P.crop(t, acc, n_pixels), modes, dims.n_faces_f)
+    dr.eval(ka)
+    _alpha_pairs(t, fv, gfv, subset(pairs, sel), ka, modes, c)
+    return (gfv,)
+
+
+def alpha_backward(t, fv, st: P.AlphaState, g, settings, c: Consts, dims: Dims, n_pixels: int):
+    """grad of fv (B*F*9,) as a flat Dr.Jit array for ``channels="alpha"``, from the forward's
+    :class:`passes.AlphaState` and g, the flat (B, 1, H, W) alpha gradient: one pair kernel."""
+    if st.pairs is None or dr.width(st.sel) == 0:
+        return dr.zeros(t.Float, dr.width(fv))
+    widths = (dr.width(st.pairs.bf), dr.width(st.sel))
+    static = (t, P.modes_of(settings), n_pixels, dr.width(fv))
+    (gfv,) = run(_alpha_backward_phase, static, fv, st.pairs, st.sel, st.acc, g, c, dims, widths=widths)
+    return gfv
 
 
 def _corners(t, fv, base):

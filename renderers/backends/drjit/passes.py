@@ -6,6 +6,8 @@ maxima and minima ``scatter_reduce`` without gradients (the softmax shift, the z
 - :func:`forward`: the common modes (``backward.supported``) without AD, as frozen phases
   (``freeze.run``), leaving a :class:`PixelState` for the hand-written backward;
 - :func:`rasterize`: every mode, recording Dr.Jit's AD graph where an input has gradients on;
+- :func:`forward_alpha` / :func:`alpha`: the same for ``channels="alpha"``: pass 1's alpha sum
+  alone (no softmax shift, no depth, no pass 2);
 - :func:`zbuffer`: the hard winner of each pixel (smallest depth, then lowest face id).
 """
 
@@ -223,11 +225,12 @@ class Modes(NamedTuple):
     texture_type: str
     double_sided: bool
     bg_eps: float  # the softmax shift's initial value (a memset)
+    channels: str  # "rgba" or "alpha"
 
 
 def modes_of(settings) -> Modes:
     return Modes(settings.dist_mode, settings.alpha_mode, settings.rgb_mode, settings.texture_type,
-                 settings.double_sided, settings.bg_eps)  # fmt: skip
+                 settings.double_sided, settings.bg_eps, settings.channels)  # fmt: skip
 
 
 @dataclass
@@ -299,6 +302,68 @@ def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pix
         return out[0], None
     packed, s0, rgb = out
     return packed, PixelState(pairs, acc, shift, s0, rgb, sel_rgb, sel_alpha)
+
+
+# Alpha only (channels="alpha") ------------------------------------------------------------------
+
+
+@dataclass
+class AlphaState:
+    """What an alpha-only forward pass of the hand-written modes leaves for their backward."""
+
+    pairs: PairArrays | None  # None: no pair
+    acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see _padded)
+    sel: object  # indices of the kept pairs (those that reach alpha)
+
+
+def _alpha_sums(t: Types, fv, pairs: PairArrays, settings, c: Consts, n_pixels: int):
+    """Pass 1's alpha statistic alone -> (acc, the pairs' Terms), scattered, not evaluated."""
+    terms = pair_terms(t, gather_face(t, fv, pairs.bf), pairs.px, pairs.py, c, settings)
+    (acc,) = _targets(t, n_pixels, 1)
+    _alpha_sum(t, acc, terms, coverage(t, terms, settings), pairs.pixel, settings)
+    return acc, terms
+
+
+def alpha(t: Types, fv, pairs: PairArrays, settings, c: Consts, n_pixels: int, n_faces: int):
+    """Per-pixel alpha (B*H*W,) of every mode, AD recorded where fv has gradients on (the modes
+    outside ``backward.supported_alpha``): one pass over the pairs, one small per-pixel kernel."""
+    if dr.width(pairs.bf) == 0:
+        return dr.zeros(t.Float, n_pixels)
+    acc, _ = _alpha_sums(t, fv, pairs, settings, c, n_pixels)
+    eval_with_pairs(pairs, acc)
+    return _alpha_of(t, crop(t, acc, n_pixels), settings, opaque(t.Float, float(n_faces)))
+
+
+def _alpha_phase(static, fv, cand: Candidates, c: Consts, dims: Dims):
+    """The pairs, their alpha statistic, alpha (B*H*W,) and (``want_state``) the mask of kept pairs."""
+    t, modes, small, n_pixels, want_state = static
+    pairs = pairs_of(t, cand, c, dims, small)
+    acc, terms = _alpha_sums(t, fv, pairs, modes, c, n_pixels)
+    code = dr.select(terms.keep, t.UInt32(1), t.UInt32(0))  # (a Bool output slows the kernel, as in pass 1)
+    eval_with_pairs(pairs, acc, *([code] if want_state else []))
+    out = _alpha_of(t, crop(t, acc, n_pixels), modes, dims.n_faces_f)
+    if not want_state:
+        dr.eval(out)
+        return (out,)
+    mask = code == 1
+    dr.eval(out, mask)
+    return out, pairs, acc, mask
+
+
+def forward_alpha(t: Types, fv, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, want_state: bool):
+    """Alpha only, the modes of ``backward.supported_alpha`` without AD: (alpha (B*H*W,), i.e. the
+    (B, 1, H, W) image, and an :class:`AlphaState` or None). Three frozen phases (boxes, lane
+    test, the alpha pass), a readback and two compresses (three with ``want_state``)."""
+    cand = find_pairs(t, fv, c, dims, n_bf)
+    if cand is None:
+        return dr.zeros(t.Float, n_pixels), (AlphaState(None, None, None) if want_state else None)
+    widths = (n_bf, dr.width(cand.face1), dr.width(cand.kept))
+    out = run(_alpha_phase, (t, modes_of(settings), n_bf < 2**24, n_pixels, want_state), fv, cand, c, dims,
+              widths=widths)  # fmt: skip
+    if not want_state:
+        return out[0], None
+    image, pairs, acc, mask = out
+    return image, AlphaState(pairs, acc, dr.compress(mask))
 
 
 def zbuffer(t: Types, terms: Terms, pairs: PairArrays, n_pixels: int, extra=None):

@@ -8,7 +8,9 @@ pass is the hand-written pair kernels of ``backward.py``. For the other modes th
 records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward
 pass sets the output gradients on it and traverses it once (a second backward through the same
 graph re-runs the forward first). Without an AD graph the output crosses as one (B, 4, H, W)
-Dr.Jit array.
+Dr.Jit array. Alpha only (``channels="alpha"``, :class:`_AlphaForward`) takes the same two
+routes with pass 1's alpha sum alone: frozen phases and the alpha-only pair kernel of
+``backward.py`` for euclidean prod / sum alpha, Dr.Jit's AD for the other modes.
 
 Host time: the work between two host round trips is recorded once per configuration with
 ``dr.freeze`` and replayed (``freeze.run``; ``VMR_DRJIT_FREEZE=0`` traces every call), the
@@ -210,6 +212,92 @@ class _Forward:
         return gfv, gtex
 
 
+class _AlphaForward:
+    """One alpha-only forward evaluation (``settings.channels == "alpha"``), kept for the backward:
+    face_vertices (B, F, 3, 3) -> alpha (B, 1, H, W). The modes of ``backward.supported_alpha``
+    take ``passes.forward_alpha`` (frozen, no AD graph; the hand-written alpha backward), the
+    others ``passes.alpha``, recording Dr.Jit's AD graph where torch asks for gradients."""
+
+    def __init__(self, face_vertices, settings: RasterSettings, grad_fv: bool):
+        self.shape = face_vertices.shape
+        self.device = face_vertices.device
+        _new_scope(self.device)
+        self.dtype = face_vertices.dtype
+        self.settings = settings
+        self.t = t = A.types_for(self.device.type, self.dtype == torch.float64)
+        self.c = c = A.make_consts(t, settings, 1)
+        b, f = self.shape[:2]
+        self.n_pixels = b * settings.height * settings.width
+        self.dims = A.dims_for(t, b * f, f, settings.height, settings.width)
+        self.fv = _to_dr(t.Float, face_vertices)
+        self.hand = HB.supported_alpha(settings)
+        self.state = None
+        with _ieee(self.device, self.dtype):
+            if self.hand:
+                _check_sizes(face_vertices, settings)
+                _sync_torch(self.device)  # Dr.Jit reads fv on its own stream
+                self.out, self.state = P.forward_alpha(t, self.fv, settings, c, self.dims, b * f, self.n_pixels, grad_fv)
+            else:
+                pairs = _pairs(t, face_vertices, settings, c, self.fv)
+                if grad_fv:
+                    dr.enable_grad(self.fv)
+                self.out = P.alpha(t, self.fv, pairs, settings, c, self.n_pixels, f)
+            dr.eval(self.out)
+        _sync_drjit(self.device)
+        self.consumed = False
+
+    def alpha(self) -> torch.Tensor:
+        b, h, w = self.shape[0], self.settings.height, self.settings.width
+        x = self.out.torch().reshape(b, 1, h, w).to(self.dtype)
+        if self.hand:  # the backward needs only the state: hand Dr.Jit's array over as is
+            self.out = None
+            return x
+        return x.clone()  # the AD graph keeps self.out: torch must not write into it
+
+    def backward(self, grad_alpha: torch.Tensor) -> torch.Tensor:
+        """grad_alpha (B, 1, H, W) -> grad of face_vertices (B, F, 3, 3)."""
+        t = self.t
+        _new_scope(self.device)
+        g = _to_dr(t.Float, grad_alpha.detach().to(self.dtype))
+        _sync_torch(self.device)
+        with _ieee(self.device, self.dtype):
+            if self.hand:
+                gfv = HB.alpha_backward(t, self.fv, self.state, g, self.settings, self.c, self.dims, self.n_pixels)
+            elif dr.grad_enabled(self.out):  # (hard alpha, or no pair: no graph, a zero gradient)
+                dr.set_grad(self.out, g)
+                dr.enqueue(dr.ADMode.Backward, self.out)
+                dr.traverse(dr.ADMode.Backward)
+                gfv = dr.grad(self.fv)
+                self.consumed = True
+            else:
+                gfv = dr.zeros(t.Float, dr.width(self.fv))
+            dr.eval(gfv)
+        _sync_drjit(self.device)
+        return gfv.torch().reshape(self.shape).clone()
+
+
+class _RasterizeAlpha(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, face_vertices, settings):
+        state = _AlphaForward(face_vertices, settings, ctx.needs_input_grad[0])
+        out = state.alpha()
+        if ctx.needs_input_grad[0]:
+            ctx.state = state
+            ctx.save_for_backward(face_vertices)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_alpha):
+        refuse_double_backward("drjit")
+        if not ctx.needs_input_grad[0]:
+            return None, None
+        (face_vertices,) = ctx.saved_tensors
+        state = ctx.state
+        if state.consumed:  # a second backward (retain_graph=True): record the graph again
+            state = _AlphaForward(face_vertices, state.settings, True)
+        return state.backward(grad_alpha), None
+
+
 class _Rasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, face_vertices, textures, settings):
@@ -241,6 +329,8 @@ class DrJitRenderer:
 
     ``rasterize``: face_vertices (B, F, 3, 3) and textures (B, F, R*R, 3) | (B, F, 3, 3) of one
     float dtype and device -> rgba (B, 4, H, W), differentiable w.r.t. both through autograd.
+    With ``settings.channels == "alpha"``, textures None -> alpha (B, 1, H, W), differentiable
+    w.r.t. face_vertices.
     ``zbuffer``: face_vertices (B, F, 3, 3) -> depth (B, H, W) (-1 = none) and face index
     (B, H, W) int64 in [0, F) (-1 = none). Inputs arrive validated (``renderers.api``).
     """
@@ -258,7 +348,10 @@ class DrJitRenderer:
         self.llvm_version = llvm_version
         self.devices = tuple(devices)
 
-    def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
+    def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor | None,
+                  settings: RasterSettings) -> torch.Tensor:  # fmt: skip
+        if settings.alpha_only:  # textures None -> alpha (B, 1, H, W)
+            return _RasterizeAlpha.apply(face_vertices, settings)
         return _Rasterize.apply(face_vertices, textures, settings)
 
     def zbuffer(self, face_vertices: torch.Tensor, settings: RasterSettings) -> tuple[torch.Tensor, torch.Tensor]:

@@ -22,8 +22,9 @@ class Terms:
     a: object  # sigmoid argument (0 where not kept, so that no inf/NaN reaches AD)
     keep: object
     inside01: object
+    # the RGB terms (steps 5, 6); None for alpha only (settings.channels == "alpha")
     zp: object
-    wn: tuple
+    wn: tuple | None
     rgb_ok: object
 
 
@@ -84,7 +85,8 @@ def gather_face(t: Types, fv, bf):
 
 def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
     """Steps 2-5 of each pair: v the face corners of :func:`gather_face`, (px, py) the pixel
-    centres (the grown-box test of step 1 is applied by the pair expansion)."""
+    centres (the grown-box test of step 1 is applied by the pair expansion). For alpha only
+    (``settings.channels == "alpha"``) steps 5-6 (w', depth, the RGB tests) are not traced."""
     (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = v
     area, _, (w0, w1, w2) = barycentrics(x0, y0, x1, y1, x2, y2, px, py)
     inside01 = (w0 >= 0) & (w0 <= 1) & (w1 >= 0) & (w1 <= 1) & (w2 >= 0) & (w2 <= 1)
@@ -108,6 +110,8 @@ def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
         keep = inside01
         a = dr.zeros(t.Float, dr.width(w0))
     a = dr.select(keep, a, 0.0)
+    if settings.channels == "alpha":
+        return Terms(a=a, keep=keep, inside01=inside01, zp=None, wn=None, rgb_ok=None)
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
     wsum = dr.maximum(wc0 + wc1 + wc2, WSUM_EPS)
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
