@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from renderers.cameras import WeakPerspectiveCamera
-from renderers.sampling import ndc_to_grid, pixel_to_ndc
+from renderers.sampling import ndc_to_grid, ndc_to_pixel, pixel_to_ndc
 from vmr.adapt.parts import (
     NO_PART,
     FlowPropagator,
@@ -15,10 +15,12 @@ from vmr.adapt.parts import (
     TrackPropagator,
     fill_parts,
     painting_position,
+    predicted_texels,
     propagate_parts,
     stripe_parts,
     texel_votes,
     vertex_parts,
+    vertex_tracks,
 )
 
 torch.set_num_threads(1)
@@ -301,3 +303,46 @@ def test_prepare_window_with_a_callable_and_a_withheld_frame():
         pc.prepare_window(frames, masks, [10, 11, 12], source, visible, withheld={10})
     with pytest.raises(TypeError, match="propagator"):
         PartCorrespondence(faces, 18, r, object())
+
+
+# ------------------------------------------------------------------ tracks and the real model
+
+
+def test_vertex_tracks_see_the_front_of_a_sphere_and_not_its_back():
+    from vmr.model.template import icosphere_template
+
+    tpl = icosphere_template(2)
+    verts = tpl.vertices.float()[None] * 0.8
+    cam = _identity_camera()
+    points, visible = vertex_tracks(verts, tpl.faces, cam, 32)
+    z = verts[0, :, 2].numpy()  # identity camera: +z faces the viewer
+    assert visible[0][z > 0.3].all() and not visible[0][z < -0.3].any()
+    expect = cam.transform(verts)[0, :, :2]
+    np.testing.assert_allclose(points[0], ndc_to_pixel(expect, 32).numpy(), atol=1e-5)
+
+
+def test_prepare_window_and_loss_with_a_real_model_reach_its_parameters():
+    from tests.model.tiny import TINY_IMAGE_SIZE, tiny_model
+    from vmr.model.objective import Objective, ObjectiveConfig
+
+    model = tiny_model()
+    size = TINY_IMAGE_SIZE
+    objective = Objective(ObjectiveConfig(renderer="torch"), model, size)
+    images = torch.rand(3, 3, size, size, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        rec = model(images)
+        masks = (objective.silhouette(rec, model.faces) > 0.5).numpy()
+    points, visible = vertex_tracks(rec.verts, model.faces, rec.camera, size)
+    pc = PartCorrespondence.for_model(model, TrackPropagator(points, visible))
+    texels, seen = predicted_texels(model, objective, images)
+    assert texels.shape == rec.texels.shape and seen.shape == rec.texels.shape[:3] and seen.dtype == torch.bool
+    frames = (images.permute(0, 2, 3, 1).numpy() * 255).astype(np.uint8)
+    info = pc.prepare_window(frames, masks, [0, 1, 2], texels, seen)
+    assert info["frames_with_parts"] == [0, 1, 2] and sum(info["vertices_per_part"]) > 0
+    assert (pc.part_maps[masks] >= 0).all() and (pc.part_maps[~masks] == NO_PART).all()
+    rec = model(images)
+    loss = pc.loss(rec.verts, rec.camera, [0, 1, 2])
+    assert torch.isfinite(loss) and float(loss.detach()) > 0
+    loss.backward()
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads) and any(float(g.abs().sum()) > 0 for g in grads)

@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
+import renderers
 from renderers.sampling import pixel_to_ndc
 from renderers.textures import texel_barycentrics
 
@@ -573,3 +574,38 @@ def predicted_texels(model, objective, images: torch.Tensor, batch_size: int = 8
         tex.append(rec.texels)
         vis.append(objective.texel_visibility(model, rec))
     return torch.cat(tex), torch.cat(vis)
+
+
+@torch.no_grad()
+def vertex_tracks(verts: torch.Tensor, faces: torch.Tensor, camera, image_size: int, renderer: str = "torch",
+                  depth_tolerance: float = 0.02) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Ground-truth tracks for :class:`TrackPropagator`: a mesh sequence's vertices seen by its cameras.
+
+    Args:
+        verts: (N, V, 3) meshes of one topology (e.g. ``RenderedVideo.meshes()``); faces: (F, 3) int64.
+        camera: any ``renderers.cameras.Camera`` of batch N mapping them into the S x S crops (e.g. a
+            ``PerspectiveCamera`` from the frames' ``gt_K`` (of the crop), ``gt_R``, ``gt_t``).
+        image_size: S. renderer: the backend of the z-buffer.
+        depth_tolerance: fraction of each mesh's depth extent by which a vertex may lie behind the
+            z-buffer's depth at its pixel and still count as seen.
+
+    Returns:
+        points (N, V, 2) float64 crop pixels (u right, v down) and visible (N, V) bool. Concretely,
+        vertex v of frame n is visible when its pixel ``ndc_to_pixel(camera.transform(verts))`` rounds
+        to a pixel of the image covered by the z-buffer and its depth is at most that pixel's depth
+        plus ``depth_tolerance`` times the frame's vertex depth range.
+    """
+    settings = renderers.RasterSettings(image_size=int(image_size), double_sided=True)
+    depth, face = renderers.MeshRenderer(settings, renderer=renderer).zbuffer(verts, faces.long(), camera)
+    proj = camera.transform(verts)  # (N, V, 3) NDC x, y, depth
+    pix = renderers.sampling.ndc_to_pixel(proj[..., :2], int(image_size))
+    cell = pix.round().long()
+    s = int(image_size)
+    inside = ((cell >= 0) & (cell < s)).all(-1)
+    flat = cell[..., 1].clamp(0, s - 1) * s + cell[..., 0].clamp(0, s - 1)
+    there = depth.reshape(depth.shape[0], -1).gather(1, flat)
+    covered = face.reshape(face.shape[0], -1).gather(1, flat) >= 0
+    z = proj[..., 2]
+    slack = depth_tolerance * (z.max(1, keepdim=True).values - z.min(1, keepdim=True).values)
+    visible = inside & covered & (z <= there + slack)
+    return pix.double().cpu().numpy(), visible.cpu().numpy()
