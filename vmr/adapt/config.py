@@ -1,0 +1,157 @@
+"""Settings of one video adaptation (``vmr adapt``): :class:`AdaptConfig` and :class:`AdaptWeights`.
+
+Defaults are the paper's (Li et al. 2020, appendix): windows of N_w = 50 frames, stride N_s = 10,
+N_t = 40 Adam iterations (lr 1e-4) per window, batch 8 on the CPU and 16 on a GPU, 4 camera
+hypotheses on the first window, and the loss weights below, except the Laplacian (see
+:data:`LAPLACIAN_WEIGHT`).
+
+Adam state carries over between windows (``carry_adam_state=True``): consecutive windows share
+N_w - N_s = 40 of their 50 frames, so the gradient statistics of one window describe the next; a
+fresh Adam would restart its bias correction every 40 steps, and Adam's first step moves every
+parameter by about lr whatever its gradient (lr sign(g)), 40 such restarts on a 370-frame video.
+``carry_adam_state=False`` gives a fresh optimiser per window (the weights carry over either way).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, fields
+
+from vmr.model.objective import ObjectiveConfig
+
+#: The paper's adaptation Laplacian weight (sum over vertices of |L V|^2, mean over the batch).
+PAPER_LAPLACIAN_WEIGHT = 0.0006
+# The trainer measured that the paper's Laplacian weight left spiky meshes and settled on
+# Laplacian : mask = 0.3 : 3.0 = 0.1 (vmr.model.train.LAPLACIAN_WEIGHT: a spike of |L V| ~ 0.1 NDC
+# balanced against the silhouette gradient of one boundary vertex). The same balance here, against
+# the terms that pull vertices toward a silhouette (mask 0.1 + base-shape invariance 1.0), gives
+# 0.1 x 1.1 = 0.11. Derived from the trainer's measurement, not measured on adaptation runs;
+# ``AdaptWeights(laplacian=PAPER_LAPLACIAN_WEIGHT)`` (``--laplacian-weight 0.0006``) is the paper's.
+LAPLACIAN_WEIGHT = 0.11
+
+BATCH_CPU = 8
+BATCH_GPU = 16
+
+
+@dataclass(frozen=True)
+class AdaptWeights:
+    """Weight of each adaptation loss; 0 switches a loss off (it is not computed then).
+
+    mask: soft negative IoU with the frame's mask; texture: perceptual distance of the textured
+    render inside the mask (shape and camera detached, as in training); laplacian, arap: the
+    shape regularisers of :mod:`vmr.meshreg`; texture_invariance, base_invariance: the swap losses
+    of :mod:`vmr.adapt.losses`; part: the part-correspondence loss (an optional module).
+    """
+
+    mask: float = 0.1
+    texture: float = 0.5
+    laplacian: float = LAPLACIAN_WEIGHT
+    arap: float = 2.0
+    texture_invariance: float = 2.0
+    part: float = 1.0
+    base_invariance: float = 1.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"AdaptWeights.{f.name}: expected a finite number >= 0, got {v!r}")
+
+    def active(self) -> dict[str, float]:
+        """name -> weight of the losses that are on."""
+        return {f.name: float(getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) > 0}
+
+
+LOSS_NAMES = tuple(f.name for f in fields(AdaptWeights))
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """Everything an adaptation depends on (saved in its checkpoint; a resume checks it).
+
+    window_size, stride, iterations: N_w, N_s, N_t. batch_size: frames per iteration (None: 8 on
+    the CPU, 16 on CUDA, fixed by :meth:`resolved`); a window with fewer trainable frames uses them
+    all. camera_hypotheses: azimuths 360 k / n (k < n) tried on the first window (1: none).
+    withhold_masks_every: frames whose index (the item's ``frame_index``) is 2 modulo this are
+    never the target of any loss, and are scored (0: none withheld; 5 when the input masks are the
+    ground truth, so that their score is not circular). detach_base_invariance: the base-shape
+    invariance loss with the swapped shape and the camera detached. carry_adam_state: the module
+    docstring. display_size: side of each panel of the video (at least the input size).
+    """
+
+    window_size: int = 50
+    stride: int = 10
+    iterations: int = 40
+    lr: float = 1e-4
+    batch_size: int | None = None
+    seed: int = 0
+    weights: AdaptWeights = field(default_factory=AdaptWeights)
+    camera_hypotheses: int = 4
+    withhold_masks_every: int = 5
+    detach_base_invariance: bool = False
+    carry_adam_state: bool = True
+    renderer: str = "auto"
+    device: str = "cpu"
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    texture_size: tuple[int, int] = (128, 256)
+    display_size: int = 128
+    fps: float = 10.0
+
+    def __post_init__(self):
+        for name in ("window_size", "stride", "iterations", "camera_hypotheses", "display_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"AdaptConfig.{name}={v!r}: expected a positive integer")
+        if self.batch_size is not None and (isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int)
+                                            or self.batch_size < 1):  # fmt: skip
+            raise ValueError(f"AdaptConfig.batch_size={self.batch_size!r}: expected a positive integer or None")
+        w = self.withhold_masks_every
+        if isinstance(w, bool) or not isinstance(w, int) or w < 0 or w == 1:
+            raise ValueError(f"AdaptConfig.withhold_masks_every={w!r}: expected 0 (none) or an integer >= 2")
+        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"AdaptConfig.lr={self.lr!r}: expected a number > 0")
+        if not isinstance(self.weights, AdaptWeights):
+            raise TypeError(f"AdaptConfig.weights: expected AdaptWeights, got {type(self.weights).__name__}")
+        if not isinstance(self.objective, ObjectiveConfig):
+            raise TypeError(f"AdaptConfig.objective: expected ObjectiveConfig, got {type(self.objective).__name__}")
+        if not self.weights.active():
+            raise ValueError("AdaptConfig.weights: every loss weight is 0; nothing to optimise")
+        if not (isinstance(self.fps, (int, float)) and self.fps > 0):
+            raise ValueError(f"AdaptConfig.fps={self.fps!r}: expected a number > 0")
+        ts = self.texture_size
+        if not (isinstance(ts, (tuple, list)) and len(ts) == 2 and all(isinstance(s, int) and s >= 2 for s in ts)):
+            raise ValueError(f"AdaptConfig.texture_size={ts!r}: expected (H, W), integers >= 2")
+        object.__setattr__(self, "texture_size", tuple(ts))
+
+    def resolved(self, device=None) -> AdaptConfig:
+        """This config with ``batch_size`` fixed for ``device`` (default: ``self.device``) when it is None."""
+        if self.batch_size is not None:
+            return self
+        import torch
+
+        gpu = torch.device(device if device is not None else self.device).type == "cuda"
+        return dataclasses.replace(self, batch_size=BATCH_GPU if gpu else BATCH_CPU)
+
+    def is_withheld(self, frame_index: int) -> bool:
+        """Whether the mask of the frame numbered ``frame_index`` is withheld from every loss."""
+        return self.withhold_masks_every > 0 and frame_index % self.withhold_masks_every == 2
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @staticmethod
+    def from_dict(d: dict) -> AdaptConfig:
+        d = dict(d)
+        known = {f.name for f in fields(AdaptConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"adaptation config: unknown fields {unknown}; known: {sorted(known)}")
+        if isinstance(d.get("weights"), dict):
+            d["weights"] = AdaptWeights(**d["weights"])
+        if isinstance(d.get("objective"), dict):
+            d["objective"] = ObjectiveConfig(**d["objective"])
+        if "texture_size" in d:
+            d["texture_size"] = tuple(d["texture_size"])
+        return AdaptConfig(**d)
