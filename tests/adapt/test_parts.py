@@ -293,7 +293,7 @@ def test_prepare_window_with_a_callable_and_a_withheld_frame():
 
     frames = np.zeros((3, 12, 12, 3), np.uint8)
     masks = np.stack([mask] * 3)
-    info = pc.prepare_window(frames, masks, [10, 11, 12], source, withheld={10})
+    info = pc.prepare_window(frames, masks, [10, 11, 12], source, withheld=iter([10]))  # any iterable, read once
     assert info["paint_frame"] == 11
     # no tracks are visible: frame 12 gets nothing to fill from, frame 10 is withheld
     assert info["frames_with_parts"] == [11] and calls == [[1]]

@@ -458,6 +458,7 @@ class PartCorrespondence:
         self.vertex_part = torch.full((self.num_vertices,), NO_PART, dtype=torch.long)  # (V,)
         self._part_index: list[torch.Tensor] = []  # per part: (n_k,) vertex indices
         self._targets: dict[int, list[tuple[int, torch.Tensor]]] = {}  # frame id -> [(part, (m, 2) NDC)]
+        self._on_device: dict = {}  # (device, dtype) -> (part indices, targets) copies of the two above
 
     @classmethod
     def for_model(cls, model, propagator: PartPropagator | None = None,
@@ -486,7 +487,8 @@ class PartCorrespondence:
              "vertices_per_part": [n_k], "unassigned_vertices": int}.
         """
         ids = [int(i) for i in frame_ids]
-        maps = propagate_parts(self.propagator, frames, masks, ids, withheld, self.config.num_parts)
+        hidden = {int(i) for i in withheld}
+        maps = propagate_parts(self.propagator, frames, masks, ids, hidden, self.config.num_parts)
         has = [j for j in range(len(ids)) if (maps[j] >= 0).any()]
         if callable(texels):
             if visible is not None:
@@ -508,7 +510,8 @@ class PartCorrespondence:
         self._part_index = [torch.nonzero(self.vertex_part == p).reshape(-1) for p in range(k)]
         self._targets = {ids[j]: self._frame_targets(maps[j], ids[j]) for j in has}
         self.part_maps, self.frame_ids = maps, ids
-        paint = painting_position(len(ids), [i not in {int(w) for w in withheld} for i in ids])
+        self._on_device = {}
+        paint = painting_position(len(ids), [i not in hidden for i in ids])
         return {"paint_frame": ids[paint], "frames_with_parts": [ids[j] for j in has],
                 "vertices_per_part": [int(i.numel()) for i in self._part_index],
                 "unassigned_vertices": int((self.vertex_part < 0).sum())}  # fmt: skip
@@ -538,7 +541,8 @@ class PartCorrespondence:
         Returns:
             Scalar, differentiable w.r.t. verts and camera. Concretely, the mean over the pairs
             (b, k) where frame ``frame_ids[b]`` has part k's pixels and part k has vertices of
-            :func:`chamfer_to_points` (projected part vertices, sampled part points); 0 (still
+            :func:`chamfer_to_points` (all of part k's projected vertices, seen or occluded in that
+            frame, to the sampled part points; UMR's rule); 0 (still
             attached to the graph) when there is no pair, e.g. every frame withheld.
         """
         if self.part_maps is None:
@@ -551,8 +555,12 @@ class PartCorrespondence:
         proj = camera.transform(verts)[..., :2]  # (B, V, 2) NDC
         if proj.shape[0] != len(ids):
             raise ValueError(f"camera: batch {len(camera)} does not match verts' {verts.shape[0]}")
-        terms = [chamfer_to_points(proj[b, self._part_index[p].to(proj.device)], pts)
-                 for b, i in enumerate(ids) for p, pts in self._targets.get(i, ())]  # fmt: skip
+        key = (proj.device, proj.dtype)
+        if key not in self._on_device:
+            self._on_device[key] = ([i.to(proj.device) for i in self._part_index],
+                                    {f: [(p, x.to(proj)) for p, x in t] for f, t in self._targets.items()})  # fmt: skip
+        index, targets = self._on_device[key]
+        terms = [chamfer_to_points(proj[b, index[p]], pts) for b, i in enumerate(ids) for p, pts in targets.get(i, ())]
         if not terms:
             return proj.sum() * 0.0
         return torch.stack(terms).mean()
