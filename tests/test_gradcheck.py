@@ -20,6 +20,16 @@ COW = Path(__file__).resolve().parents[2] / "shared" / "data" / "cow_mesh" / "co
 MESH_MODES = ["softmax-prod-surface", "hard-rgb", "double-sided"]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _one_torch_thread():
+    """The torch backend on the 2-core machine shared with other jobs: 2 intra-op threads took 5x the wall
+    time of 1 (icosphere, one mode: 31.6 s against 5.9 s under load); results do not depend on it."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def icosphere(tmp_path_factory) -> str:
     trimesh = pytest.importorskip("trimesh")
