@@ -96,11 +96,14 @@ def test_silhouette_is_the_alpha_channel_on_every_backend(name, rgb_mode):
     assert sil.shape == (2, *SIZE) and 0.05 < float(sil.detach().mean()) < 0.95
     v2 = v.clone().requires_grad_()
     alpha = mr(v2, f, torch.rand(1, len(f), 9, 3), cam)[:, 3]
-    torch.testing.assert_close(sil, alpha, rtol=0, atol=1e-6)
     up = torch.randn_like(sil)
     (sil * up).sum().backward()
     (alpha * up).sum().backward()
-    torch.testing.assert_close(v1.grad, v2.grad, rtol=1e-4, atol=1e-5)
+    if "cpu" in renderers.get(name).deterministic:  # the alpha-only path: the same sums, in the same order
+        assert torch.equal(sil, alpha) and torch.equal(v1.grad, v2.grad)
+    else:  # sums by atomics: to float rounding
+        torch.testing.assert_close(sil, alpha, rtol=0, atol=1e-6)
+        torch.testing.assert_close(v1.grad, v2.grad, rtol=1e-4, atol=1e-5)
 
 
 def test_faces_are_checked_once_per_tensor_and_again_after_a_change():
