@@ -282,6 +282,7 @@ class AdaptResult:
     (N,) window index per frame; withheld (N,) bool; azimuth: the kept offset in degrees;
     hypothesis_scores: mean IoU per azimuth (k = 0 first); before / after: :class:`FramePredictions`;
     log: one dict per window (mean weighted terms, seconds); renderer: the backend that ran;
+    z_offset: the cameras' depth offset; part_loss: which part loss ran (or why none did);
     metrics / files: filled by the output writers; out: the output folder.
     """
 
@@ -298,6 +299,7 @@ class AdaptResult:
     renderer: str
     z_offset: float
     out: Path
+    part_loss: str = "off"
     seconds: float = 0.0
     metrics: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
@@ -429,8 +431,9 @@ def _load_resume(path: Path, run: _Run) -> dict | None:
 
 
 def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, out=None, resume: bool = False,
-          progress: bool = True, part_loss: PartLoss | None = None, names: Sequence[str] | None = None,
-          callback: Callable[[int, int, dict], None] | None = None, write: bool = True) -> AdaptResult:  # fmt: skip
+          progress: bool = True, part_loss: PartLoss | str | None = "auto", names: Sequence[str] | None = None,
+          callback: Callable[[int, int, dict], None] | None = None, write: bool = True,
+          gt_masks=None) -> AdaptResult:  # fmt: skip
     """Adapt ``model`` (tuned in place) to one video; returns the :class:`AdaptResult`.
 
     Args:
@@ -443,10 +446,14 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
             :func:`vmr.adapt.outputs.write_outputs`).
         resume: continue from ``out``'s checkpoint (without one, start afresh).
         progress: a progress bar per window with the weighted loss terms.
-        part_loss: a :class:`PartLoss` (None, or ``config.weights.part == 0``: no part loss).
+        part_loss: a :class:`PartLoss`; "auto": :func:`vmr.adapt.partloss.make_part_loss` (optical-flow
+            stripes) when ``vmr.adapt.parts`` is importable; None, or ``config.weights.part == 0``:
+            no part loss. ``AdaptResult.part_loss`` says which ran.
         names: the frames' output file stems (default: the items' ``id``).
         callback: ``callback(window, iteration, logged)`` after every iteration (hooks, tests).
         write: write the outputs at the end.
+        gt_masks: None or the N full-frame (H, W) bool masks J and F are scored on
+            (:func:`vmr.adapt.outputs.video_metrics`; default: the crops' masks).
 
     Raises AdaptInterrupted on Ctrl-C (after the last finished window's checkpoint).
     """
@@ -455,6 +462,7 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
     config = (config or AdaptConfig()).resolved()
     if out is None:
         raise ValueError("out: the output folder is required")
+    part_loss, part_note = _part_loss(part_loss, model, config)
     if part_loss is not None and not isinstance(part_loss, PartLoss):
         raise TypeError(f"part_loss: expected an object with begin_window(context) and loss(rec, positions), got "
                         f"{type(part_loss).__name__}")  # fmt: skip
@@ -531,13 +539,31 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
     model.eval()
     azimuth = 0.0 if not scores else 360.0 * int(np.argmax(scores)) / len(scores)
     result = AdaptResult(config, frames, run.windows, run.reporting, run.withheld, azimuth, scores, before, after,
-                         log, run.objective.renderer_name, float(model.z_offset), out,
+                         log, run.objective.renderer_name, float(model.z_offset), out, part_note,
                          seconds=time.time() - t0)  # fmt: skip
     if write:
         from .outputs import write_outputs
 
-        write_outputs(result, model, progress=progress)
+        write_outputs(result, model, gt_masks, progress=progress)
     return result
+
+
+def _part_loss(part_loss, model: CategoryModel, config: AdaptConfig) -> tuple[PartLoss | None, str]:
+    """The part loss to use and a note saying which (or why none)."""
+    if config.weights.part == 0:
+        return None, "off (weight 0)"
+    if part_loss is None:
+        return None, "off (none given)"
+    if isinstance(part_loss, str):
+        if part_loss != "auto":
+            raise ValueError(f"part_loss={part_loss!r}: expected 'auto', None or a PartLoss")
+        try:
+            from .partloss import make_part_loss
+
+            return make_part_loss(model), "stripes propagated by DIS optical flow (vmr.adapt.parts)"
+        except ImportError as exc:
+            return None, f"off (vmr.adapt.parts unavailable: {exc})"
+    return part_loss, type(part_loss).__name__
 
 
 def _choose_offset(run: _Run, window: Window) -> list[float]:

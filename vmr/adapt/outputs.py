@@ -12,7 +12,8 @@
   crop box at the full frame size ({0, 255}), so any DAVIS tool can score them;
 - ``metrics.json``: mask IoU (at the crop, against the input masks) per frame and averaged over the
   withheld frames (``interpolation``: the honest score) and over the frames trained on
-  (``oracle``: they were targets), before and after; plus what :data:`VIDEO_METRICS` gives;
+  (``oracle``: they were targets), before and after; J, F and temporal consistency
+  (:mod:`vmr.eval.video`, :func:`video_metrics`) before and after;
 - ``video.mp4`` (imageio-ffmpeg, H.264): per frame two rows, before and after, of input | rendered
   overlay (shaded mesh, opacity 0.6) | the mesh from a fixed left side view (one camera for the
   whole video, framing the mean adapted mesh); ``contact.png``: up to 4 such frames side by side;
@@ -23,7 +24,6 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import math
 from pathlib import Path
@@ -41,10 +41,6 @@ from vmr.model.model import CategoryModel
 from vmr.model.predict import PredictConfig, display_settings, render_shaded, side_camera, to_uint8, uv_texture
 from vmr.model.uv import export_uvs
 
-#: The other metrics: a function ``adaptation_metrics(result, silhouettes) -> dict`` in this module
-#: (J / F / temporal consistency), called when the module exists; ``silhouettes`` is
-#: {"before": (N, S, S) bool, "after": (N, S, S) bool}.
-VIDEO_METRICS = "vmr.eval.video"
 OVERLAY_OPACITY = 0.6
 CONTACT_FRAMES = 4
 CHUNK = 16
@@ -67,16 +63,16 @@ def rendered_silhouettes(preds, faces: torch.Tensor, size: int, renderer: str, z
     return torch.cat(out)
 
 
-def write_masks(result, silhouettes: torch.Tensor, folder: Path) -> list[Path]:
-    """Each (S, S) silhouette pasted back at its frame's full size as ``folder/{name}.png`` ({0, 255})."""
+def write_masks(result, silhouettes: torch.Tensor, folder: Path) -> list[np.ndarray]:
+    """Each (S, S) silhouette pasted back at its frame's full size as ``folder/{name}.png`` ({0, 255});
+    returns the N full-size (H, W) bool masks."""
     folder.mkdir(parents=True, exist_ok=True)
-    paths = []
+    out = []
     for i, name in enumerate(result.frames.names):
         full = _crop_record(result, i).uncrop_mask(silhouettes[i].numpy())
-        path = folder / f"{name}.png"
-        Image.fromarray(full.astype(np.uint8) * 255).save(path)
-        paths.append(path)
-    return paths
+        Image.fromarray(full.astype(np.uint8) * 255).save(folder / f"{name}.png")
+        out.append(full)
+    return out
 
 
 def _mean_or_none(values: torch.Tensor) -> float | None:
@@ -96,14 +92,36 @@ def mask_metrics(result, silhouettes: dict[str, torch.Tensor]) -> dict:
     return out
 
 
-def video_metrics(result, silhouettes: dict[str, torch.Tensor]) -> dict:
-    """The metrics of :data:`VIDEO_METRICS` when that module is installed ({} otherwise)."""
+def video_metrics(result, silhouettes: dict[str, torch.Tensor], full: dict[str, list[np.ndarray]],
+                  gt_masks=None) -> dict:  # fmt: skip
+    """J / F (:func:`vmr.eval.video.video_report`) and temporal consistency
+    (:func:`vmr.eval.video.consistency_report`) before and after; {} without ``vmr.eval.video``.
+
+    J and F compare the full-frame silhouettes with ``gt_masks`` (N (H, W) bool full-frame masks)
+    when given ("protocol_frame": "full frame"), else the crop silhouettes with the input crop masks
+    ("crop"; F's tolerance is then that of the crop's diagonal). The untuned model never trained on
+    a mask (its groups say "untrained"); after adaptation the frames not withheld are "oracle".
+    """
     try:
-        module = importlib.import_module(VIDEO_METRICS)
+        from vmr.eval import video as vv
     except ImportError:
         return {}
-    fn = getattr(module, "adaptation_metrics", None)
-    return dict(fn(result, silhouettes)) if callable(fn) else {}
+    held = torch.nonzero(result.withheld).reshape(-1).tolist()
+    boxes = result.frames.crop_boxes.double().numpy()
+    out = {"protocol_frame": "full frame" if gt_masks is not None else "crop"}
+    for stage, preds in (("before", result.before), ("after", result.after)):
+        if gt_masks is not None:
+            shapes = {m.shape for m in full[stage]} | {np.asarray(m).shape for m in gt_masks}
+            if len(shapes) != 1:
+                raise ValueError(f"gt_masks: the frames have several sizes {sorted(shapes)}")
+            pred, gt = np.stack(full[stage]), np.stack([np.asarray(m, dtype=bool) for m in gt_masks])
+        else:
+            pred, gt = silhouettes[stage].numpy(), result.frames.masks.numpy() > 0.5
+        report = vv.video_report(pred, gt, held, trained_on_masks=stage == "after")
+        out[stage] = {"J": report["J"], "F": report["F"], "protocol": report["protocol"], "groups": report["groups"],
+                      "tolerance_px": report["tolerance_px"], "per_frame": report["per_frame"],
+                      "consistency": vv.consistency_report(preds.cam, boxes, preds.verts)["pred"]}  # fmt: skip
+    return out
 
 
 # ------------------------------------------------------------------------------ meshes and JSON
@@ -329,17 +347,22 @@ def write_animated_glb(path: Path, verts: np.ndarray, faces: np.ndarray, vt: np.
 # ------------------------------------------------------------------------------ all of it
 
 
-def write_outputs(result, model: CategoryModel, progress: bool = True) -> dict:
+def write_outputs(result, model: CategoryModel, gt_masks=None, progress: bool = True) -> dict:
     """Write every output of the module docstring into ``result.out``; fills ``result.metrics`` /
-    ``result.files`` and returns the files {kind: path relative to the folder}."""
+    ``result.files`` and returns the files {kind: path relative to the folder}.
+
+    gt_masks: None, or the N full-frame (H, W) bool masks J and F are scored on (:func:`video_metrics`).
+    The model is moved to the CPU.
+    """
     out = Path(result.out)
     model = model.cpu().eval()
     faces = model.faces.cpu()
     files: dict = {}
     sil = {stage: rendered_silhouettes(p, faces, result.frames.size, result.renderer, result.z_offset)
            for stage, p in (("before", result.before), ("after", result.after))}  # fmt: skip
+    full = {}
     for stage in sil:
-        write_masks(result, sil[stage], out / f"masks_{stage}")
+        full[stage] = write_masks(result, sil[stage], out / f"masks_{stage}")
         files[f"masks_{stage}"] = f"masks_{stage}/"
     write_meshes(result, model, result.after, out / "meshes")
     write_meshes(result, model, result.before, out / "meshes_before")
@@ -347,9 +370,9 @@ def write_outputs(result, model: CategoryModel, progress: bool = True) -> dict:
     atomic_write_text(out / "predictions.json", json.dumps(predictions_record(result), indent=1))
     files["predictions"] = "predictions.json"
     metrics = {"mask_iou": mask_metrics(result, sil), "renderer": result.renderer,
-               "azimuth_offset_degrees": result.azimuth, "seconds_adapting": result.seconds,
-               "windows": result.log}  # fmt: skip
-    metrics.update(video_metrics(result, sil))
+               "azimuth_offset_degrees": result.azimuth, "part_loss": result.part_loss,
+               "seconds_adapting": result.seconds, "windows": result.log}  # fmt: skip
+    metrics["video"] = video_metrics(result, sil, full, gt_masks)
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json_default))
     files["metrics"] = "metrics.json"
     frames = video_frames(result, model)
@@ -377,12 +400,20 @@ def _json_default(x):
 
 
 def format_metrics(metrics: dict) -> str:
-    """A small table of the mask IoU before / after."""
+    """A small table: mask IoU, J and F by group, and the consistency terms, before / after."""
     m = metrics["mask_iou"]
-    lines = [f"{'mask IoU':<24}{'before':>10}{'after':>10}"]
+    lines = [f"{'':<34}{'before':>10}{'after':>10}"]
     for key, label in (("interpolation", "withheld frames"), ("oracle", "trained-on (oracle)"), ("all", "all")):
-        b, a = m["before"][key], m["after"][key]
-        lines.append(f"{label:<24}{_fmt(b):>10}{_fmt(a):>10}")
+        lines.append(f"{'mask IoU, ' + label:<34}{_fmt(m['before'][key]):>10}{_fmt(m['after'][key]):>10}")
+    v = metrics.get("video") or {}
+    if "before" in v:
+        for group, label in (("interpolation", "withheld"), ("all", "all")):
+            for k in ("J", "F"):
+                b, a = v["before"]["groups"].get(group, {}), v["after"]["groups"].get(group, {})
+                lines.append(f"{k + ', ' + label + ' (' + v['protocol_frame'] + ')':<34}{_fmt(b.get(k)):>10}"
+                             f"{_fmt(a.get(k)):>10}")  # fmt: skip
+        for k in v["before"]["consistency"]:
+            lines.append(f"{k:<34}{_fmt(v['before']['consistency'][k]):>10}{_fmt(v['after']['consistency'][k]):>10}")
     return "\n".join(lines)
 
 
