@@ -16,6 +16,7 @@ from vmr.eval.video import (
     full_frame_camera,
     jaccard,
     mask_boundary,
+    mask_box_side,
     pck_at,
     second_difference,
     video_report,
@@ -110,6 +111,25 @@ def test_pck_counts_keypoints_within_a_tenth_of_the_box_side():
     assert none["pck"] is None and none["per_keypoint"] == [None] * 3
     with pytest.raises(ValueError, match="visible"):
         pck_at(pred, gt, visible[:, :2], masks)
+
+
+def test_pck_agrees_with_the_model_packages_rule():
+    from vmr.model.validation import mask_bbox_side, pck
+
+    rng = np.random.default_rng(3)
+    n, k, size = 5, 7, 24
+    masks = np.stack([_rect(size, size, 2 + i, 15 + 2 * i, 3, 10 + i) for i in range(n)])
+    gt = rng.uniform(-1, 1, (n, k, 2))
+    pred = gt + rng.normal(scale=0.12, size=(n, k, 2))
+    visible = rng.uniform(size=(n, k)) < 0.7
+    ours = pck_at(pred, gt, visible, masks)
+    side = mask_bbox_side(torch.from_numpy(masks.astype(np.float32))).double()
+    np.testing.assert_allclose(mask_box_side(masks), side.numpy())
+    frac, counts = pck(torch.from_numpy(pred), torch.from_numpy(gt), torch.from_numpy(visible), side)
+    assert ours["counts"] == counts.tolist()
+    theirs = [None if c == 0 else f for f, c in zip(frac.tolist(), counts.tolist())]
+    assert ours["per_keypoint"] == pytest.approx(theirs)
+    assert 0 < ours["pck"] < 1
 
 
 # ------------------------------------------------------------------ cameras

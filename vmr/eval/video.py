@@ -11,9 +11,10 @@
   P + R = 0). The tolerance is ``ceil(0.008 * image diagonal)`` px (:func:`boundary_tolerance`).
   An empty boundary has precision (predicted) or recall (ground truth) 1, so two empty masks
   score F = 1 and an empty prediction of a non-empty object F = 0.
-- PCK@alpha (:func:`pck_at`): ``vmr evaluate``'s rule (:func:`vmr.model.validation.pck`): a
-  visible keypoint is correct within ``alpha`` times the longer side of the ground-truth mask's
-  bounding box; the mean over keypoints that are visible somewhere.
+- PCK@alpha (:func:`pck_at`): ``vmr evaluate``'s rule (``vmr.model.validation.pck``, which this
+  package may not import; a test checks they agree): a visible keypoint is correct within
+  ``alpha`` times the longer side of the ground-truth mask's bounding box; the mean over keypoints
+  that are visible somewhere.
 - Temporal consistency (:func:`camera_change`, :func:`second_difference`,
   :func:`consistency_report`): see :func:`full_frame_camera` for the camera in full-frame pixels.
 - :func:`video_report`: J and F per frame and by group: "interpolation" (frames whose masks were
@@ -126,42 +127,51 @@ def boundary_f(pred_masks, gt_masks, tolerance: int | None = None) -> dict[str, 
 # ---------------------------------------------------------------------------------------- keypoints
 
 
+def mask_box_side(masks) -> np.ndarray:
+    """(N, S, S) crop masks -> (N,) float64 longer side of each mask's bounding box in NDC (2 = the
+    crop's side, pixels counted whole: ``side_px * 2 / S``); 0 for an empty mask."""
+    m = _masks(masks, "gt_masks")
+    out = np.zeros(m.shape[0])
+    for i, mask in enumerate(m):
+        rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+        if rows.size:
+            out[i] = max(rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1) * 2.0 / min(mask.shape)
+    return out
+
+
 def pck_at(pred_keypoints, gt_keypoints, visible, gt_masks, alpha: float = 0.1) -> dict:
-    """PCK@alpha of a video's keypoints, ``vmr evaluate``'s rule.
+    """PCK@alpha of a video's keypoints, by ``vmr evaluate``'s rule (the reference length is the
+    longer side of the ground-truth mask's bounding box, :func:`mask_box_side`).
 
     Args:
         pred_keypoints, gt_keypoints: (N, K, 2) NDC of each frame's crop (x right, y up).
         visible: (N, K) bool, ground truth's visibility.
-        gt_masks: (N, S, S) crop masks (their bounding box's longer side is the reference length).
-        alpha: the threshold's fraction of that side.
+        gt_masks: (N, S, S) crop masks.
+        alpha: the threshold's fraction of the reference length.
 
     Returns:
         {"pck": mean over keypoints visible in some frame of their fraction correct (None when no
         keypoint is visible), "per_keypoint": K fractions (None: never visible), "counts": K ints}.
-        Concretely, keypoint k of frame n is correct when visible and
-        ``|pred - gt| < alpha * side_n`` (:func:`vmr.model.validation.pck`).
+        Concretely, keypoint k of frame n is correct when visible and ``|pred - gt| < alpha * side_n``.
     """
-    from vmr.model.validation import mask_bbox_side, pck  # lazy: the model package is heavy
-
     if not 0 < alpha <= 1:
         raise ValueError(f"alpha={alpha!r}: expected a number in (0, 1]")
-    pred = torch.as_tensor(np.asarray(pred_keypoints, dtype=np.float64))
-    gt = torch.as_tensor(np.asarray(gt_keypoints, dtype=np.float64))
-    vis = torch.as_tensor(np.asarray(visible, dtype=bool))
-    if pred.dim() != 3 or pred.shape[-1] != 2 or gt.shape != pred.shape:
-        raise ValueError(f"pred_keypoints and gt_keypoints: expected one (N, K, 2) shape, got "
-                         f"{tuple(pred.shape)} and {tuple(gt.shape)}")  # fmt: skip
+    pred = np.asarray(pred_keypoints, dtype=np.float64)
+    gt = np.asarray(gt_keypoints, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    if pred.ndim != 3 or pred.shape[-1] != 2 or gt.shape != pred.shape:
+        raise ValueError(f"pred_keypoints and gt_keypoints: expected one (N, K, 2) shape, got {pred.shape} and "
+                         f"{gt.shape}")  # fmt: skip
     if vis.shape != pred.shape[:2]:
-        raise ValueError(f"visible: expected shape {tuple(pred.shape[:2])}, got {tuple(vis.shape)}")
-    masks = torch.from_numpy(_masks(gt_masks, "gt_masks").astype(np.float32))
-    if masks.shape[0] != pred.shape[0]:
-        raise ValueError(f"gt_masks: {masks.shape[0]} frames for {pred.shape[0]} frames of keypoints")
-    side = mask_bbox_side(masks).double()
-    frac, counts = pck(pred, gt, vis, side, alpha)
-    seen = counts > 0
-    return {"pck": float(frac[seen].mean()) if bool(seen.any()) else None,
-            "per_keypoint": [float(f) if c > 0 else None for f, c in zip(frac.tolist(), counts.tolist())],
-            "counts": [int(c) for c in counts.tolist()]}  # fmt: skip
+        raise ValueError(f"visible: expected shape {pred.shape[:2]}, got {vis.shape}")
+    side = mask_box_side(gt_masks)
+    if side.shape[0] != pred.shape[0]:
+        raise ValueError(f"gt_masks: {side.shape[0]} frames for {pred.shape[0]} frames of keypoints")
+    correct = (np.linalg.norm(pred - gt, axis=-1) < alpha * side[:, None]) & vis
+    counts = vis.sum(0)
+    frac = [float(c) / n if n else None for c, n in zip(correct.sum(0), counts)]
+    seen = [f for f in frac if f is not None]
+    return {"pck": float(np.mean(seen)) if seen else None, "per_keypoint": frac, "counts": [int(c) for c in counts]}
 
 
 # ---------------------------------------------------------------------------------------- consistency
@@ -335,4 +345,4 @@ def video_report(pred_masks, gt_masks, frames_withheld: Iterable[int] = (), trai
 
 __all__: Sequence[str] = ("jaccard", "boundary_f", "boundary_tolerance", "mask_boundary", "pck_at",
                           "full_frame_camera", "camera_change", "second_difference", "consistency_report",
-                          "video_report")  # fmt: skip
+                          "video_report", "mask_box_side")  # fmt: skip
