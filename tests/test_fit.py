@@ -133,6 +133,34 @@ def test_interrupt_saves_a_checkpoint_that_resumes_to_the_same_mesh(torch_run, t
     np.testing.assert_allclose(np.load(tmp_path / "vertices.npy"), ref, atol=1e-5)
 
 
+def _interrupted_in_call(n: int):
+    """A train_step that raises KeyboardInterrupt inside its n-th call (before any update)."""
+    import vmr.fit
+
+    real, calls = vmr.fit.train_step, []
+
+    def step(problem, state, cfg):
+        calls.append(state.step)
+        if len(calls) == n:
+            raise KeyboardInterrupt
+        return real(problem, state, cfg)
+
+    return step
+
+
+def test_interrupt_inside_a_step_keeps_the_last_whole_checkpoint(monkeypatch, tmp_path):
+    import vmr.fit
+
+    monkeypatch.setattr(vmr.fit, "train_step", _interrupted_in_call(13))  # 12 steps done, the last save at 10
+    with pytest.raises(FitInterrupted, match="last checkpoint") as info:
+        fit(FitConfig(renderer="torch", **SHORT), tmp_path / "a", progress=False)
+    assert info.value.step == 12 and load_checkpoint(tmp_path / "a" / "checkpoint.pt")["step"] == 10
+    monkeypatch.setattr(vmr.fit, "train_step", _interrupted_in_call(3))  # before the first save
+    with pytest.raises(FitInterrupted, match="no checkpoint saved") as info:
+        fit(FitConfig(renderer="torch", **SHORT), tmp_path / "b", progress=False)
+    assert info.value.checkpoint is None and not (tmp_path / "b").exists()
+
+
 def test_ctrl_c_in_the_cli(tmp_path):
     """SIGINT to a running `vmr fit`: exit 130, one line with the checkpoint and the command that resumes."""
     out = tmp_path / "run"

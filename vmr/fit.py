@@ -250,15 +250,18 @@ def _train(problem: Problem, state: State, cfg: FitConfig, ckpt: Path, progress:
     t0 = time.perf_counter()
     bar = tqdm(total=cfg.steps, initial=state.step, desc=f"fit[{cfg.renderer}]", disable=not progress,
                dynamic_ncols=True)  # fmt: skip
+    mid_step = False  # True while the state is between two whole steps
     with interrupt_guard() as guard:
         try:
             while state.step < cfg.steps:
+                mid_step = True
                 rec, img = train_step(problem, state, cfg)
                 state.history.append(rec)
                 if state.step % frame_every == 0 or state.step == cfg.steps - 1:
                     state.frames.append(torch.cat((target_row, _tile(img, views_shown)), 0))
                     state.frame_steps.append(state.step)
                 state.step += 1  # the state is now that after `step` whole steps
+                mid_step = False
                 bar.update(1)
                 bar.set_postfix(loss=f"{rec['loss']:.4f}", sil=f"{rec['silhouette']:.4f}", rgb=f"{rec['rgb']:.4f}")
                 if state.step % cfg.save_every == 0 or state.step == cfg.steps:
@@ -268,7 +271,7 @@ def _train(problem: Problem, state: State, cfg: FitConfig, ckpt: Path, progress:
                 guard.check()
         except KeyboardInterrupt:
             bar.close()
-            if guard.forced:  # a second Ctrl-C may have landed mid-update: keep the last whole checkpoint
+            if guard.forced or mid_step:  # (a second Ctrl-C) mid-update: keep the last whole checkpoint
                 saved = ckpt if ckpt.exists() else None
                 raise FitInterrupted(f"interrupted at step {state.step} of {cfg.steps}; "
                                      + (f"last checkpoint {saved}" if saved else "no checkpoint saved"),
