@@ -227,7 +227,7 @@ def _fd_row(mode_name, name, wrt, results: list[DirectionResult], tol) -> dict:
             dropped[why] = dropped.get(why, 0) + n
     outputs = sum(r.outputs for r in results)
     return dict(mode=mode_name, pair=f"{name} vs fd ({wrt})", fwd_abs=None, grad_abs=None, grad_rel=err,
-                ok=err <= tol, directions=len(results), outputs=outputs,
+                ok=err <= tol, tol=tol, directions=len(results), outputs=outputs,
                 compared=outputs - sum(dropped.values()), nonzero=sum(r.nonzero for r in results),
                 dropped=dropped)  # fmt: skip
 
@@ -245,7 +245,11 @@ def _pair_row(mode_name, a, b, res_a, res_b, tol) -> dict:
 def run(backends: list, mesh: str | None, dtype: torch.dtype, image_size: int, seed: int,
         modes: list[str] | None = None) -> tuple[list[dict], bool]:  # fmt: skip
     """Returns (rows, ok): per mode, two rows per backend against finite differences (positions,
-    textures) and one row per backend pair. ``backends`` holds names or Renderer instances."""
+    textures) and one row per backend pair. ``backends`` holds names or Renderer instances.
+
+    Every row has mode, pair, fwd_abs, grad_abs (None on fd rows), grad_rel, ok and outputs; fd rows add
+    tol, directions, compared, nonzero (compared elements whose quotient is nonzero) and dropped
+    ({reason: count}); pair rows add gradients (entries compared)."""
     if dtype not in TOLERANCE:
         raise ValueError(f"dtype: expected one of {list(TOLERANCE)}, got {dtype}")
     unknown = [m for m in modes or () if m not in MODES]
