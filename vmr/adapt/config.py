@@ -104,6 +104,9 @@ class AdaptConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"AdaptConfig.{name}={v!r}: expected a positive integer")
+        if self.stride > self.window_size:
+            raise ValueError(f"AdaptConfig.stride={self.stride} > window_size={self.window_size}: windows would skip "
+                             "frames")  # fmt: skip
         if self.batch_size is not None and (isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int)
                                             or self.batch_size < 1):  # fmt: skip
             raise ValueError(f"AdaptConfig.batch_size={self.batch_size!r}: expected a positive integer or None")

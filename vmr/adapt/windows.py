@@ -51,6 +51,8 @@ def sliding_windows(num_frames: int, size: int, stride: int) -> list[Window]:
     [start, min(start + size, num_frames)).
     """
     n, size, stride = _positive(num_frames, "num_frames"), _positive(size, "size"), _positive(stride, "stride")
+    if stride > size:
+        raise ValueError(f"stride={stride} > size={size}: the windows would skip frames")
     starts = list(range(0, max(n - size, 0), stride))
     starts.append(max(n - size, 0))  # the clamped last window (the only one when n <= size)
     return [Window(i, s, min(s + size, n)) for i, s in enumerate(starts)]

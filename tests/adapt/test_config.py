@@ -1,0 +1,62 @@
+"""AdaptConfig / AdaptWeights: the paper's settings, batch by device, withheld frames, checks, round trip."""
+
+import dataclasses
+
+import pytest
+
+from vmr.adapt.config import PAPER_LAPLACIAN_WEIGHT, AdaptConfig, AdaptWeights
+from vmr.model.losses import LossWeights
+from vmr.model.train import LAPLACIAN_WEIGHT as TRAIN_LAPLACIAN
+
+
+def test_defaults_are_the_papers_appendix_settings():
+    c = AdaptConfig()
+    assert (c.window_size, c.stride, c.iterations, c.lr, c.camera_hypotheses) == (50, 10, 40, 1e-4, 4)
+    w = c.weights
+    assert (w.mask, w.texture, w.arap, w.texture_invariance, w.part, w.base_invariance) == (0.1, 0.5, 2.0, 2.0, 1.0,
+                                                                                               1.0)
+    assert PAPER_LAPLACIAN_WEIGHT == 0.0006
+
+
+def test_laplacian_keeps_the_trainers_measured_balance_against_the_silhouette_terms():
+    w = AdaptWeights()
+    trainer_ratio = TRAIN_LAPLACIAN / LossWeights().mask
+    assert w.laplacian == pytest.approx(trainer_ratio * (w.mask + w.base_invariance))
+
+
+def test_batch_size_defaults_by_device_and_stays_when_given():
+    assert AdaptConfig().resolved("cpu").batch_size == 8
+    assert AdaptConfig().resolved("cuda").batch_size == 16
+    assert AdaptConfig(batch_size=3).resolved("cuda").batch_size == 3
+
+
+def test_withheld_frames_are_two_modulo_five():
+    c = AdaptConfig()
+    assert [i for i in range(20) if c.is_withheld(i)] == [2, 7, 12, 17]
+    assert not any(AdaptConfig(withhold_masks_every=0).is_withheld(i) for i in range(20))
+
+
+def test_every_loss_can_be_switched_off_but_not_all():
+    names = [f.name for f in dataclasses.fields(AdaptWeights)]
+    for name in names:
+        w = dataclasses.replace(AdaptWeights(), **{name: 0.0})
+        assert name not in w.active() and len(w.active()) == len(names) - 1
+    with pytest.raises(ValueError, match="every loss weight is 0"):
+        AdaptConfig(weights=AdaptWeights(**{n: 0.0 for n in names}))
+
+
+@pytest.mark.parametrize("field,value", [("window_size", 0), ("stride", 1.5), ("iterations", -1), ("batch_size", 0),
+                                         ("withhold_masks_every", 1), ("lr", 0.0), ("camera_hypotheses", 0),
+                                         ("stride", 60)])
+def test_bad_values_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f"AdaptConfig.{field}"):
+        AdaptConfig(**{field: value})
+    with pytest.raises(ValueError, match="AdaptWeights.mask"):
+        AdaptWeights(mask=-1.0)
+
+
+def test_round_trip_through_a_dict():
+    c = AdaptConfig(window_size=4, stride=2, weights=AdaptWeights(part=0.0), batch_size=2, texture_size=(8, 16))
+    assert AdaptConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown fields"):
+        AdaptConfig.from_dict({**c.to_dict(), "bogus": 1})

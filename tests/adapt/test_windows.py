@@ -1,0 +1,69 @@
+"""Sliding windows (N_w, N_s, clamped last window, short videos) and the window that reports each frame."""
+
+import pytest
+
+from vmr.adapt.windows import reporting_windows, sliding_windows
+
+
+def _spans(windows):
+    return [(w.start, w.stop) for w in windows]
+
+
+def test_paper_sizes_on_a_video_that_the_stride_divides():
+    assert _spans(sliding_windows(100, 50, 10)) == [(0, 50), (10, 60), (20, 70), (30, 80), (40, 90), (50, 100)]
+
+
+def test_last_window_is_clamped_to_the_end():
+    assert _spans(sliding_windows(57, 50, 10)) == [(0, 50), (7, 57)]
+    assert _spans(sliding_windows(6, 4, 2)) == [(0, 4), (2, 6)]
+    assert _spans(sliding_windows(7, 4, 2)) == [(0, 4), (2, 6), (3, 7)]
+
+
+@pytest.mark.parametrize("n", [1, 2, 30, 50])
+def test_a_video_no_longer_than_a_window_is_one_window(n):
+    assert _spans(sliding_windows(n, 50, 10)) == [(0, n)]
+
+
+@pytest.mark.parametrize("n,size,stride", [(100, 50, 10), (57, 50, 10), (13, 4, 3), (9, 3, 3), (370, 50, 10)])
+def test_windows_cover_the_video_with_full_length_windows(n, size, stride):
+    windows = sliding_windows(n, size, stride)
+    assert [w.index for w in windows] == list(range(len(windows)))
+    assert all(len(w) == min(size, n) for w in windows)
+    assert windows[0].start == 0 and windows[-1].stop == n
+    starts = [w.start for w in windows]
+    assert starts == sorted(set(starts))  # increasing, no repeated window
+    covered = {p for w in windows for p in w.positions}
+    assert covered == set(range(n))
+
+
+@pytest.mark.parametrize("n,size,stride", [(100, 50, 10), (57, 50, 10), (7, 4, 2), (9, 3, 2)])
+def test_each_frame_is_reported_by_the_last_window_containing_it(n, size, stride):
+    windows = sliding_windows(n, size, stride)
+    report = reporting_windows(windows, n)
+    for p, w in enumerate(report):
+        assert p in windows[w].positions
+        assert all(p not in later.positions for later in windows[w + 1:])
+
+
+def test_reporting_examples():
+    assert reporting_windows(sliding_windows(7, 4, 2), 7) == [0, 0, 1, 2, 2, 2, 2]
+    assert reporting_windows(sliding_windows(100, 50, 10), 100)[:12] == [0] * 10 + [1, 1]
+
+
+def test_middle_frame():
+    w = sliding_windows(100, 50, 10)[1]
+    assert w.middle == 10 + 24
+    assert sliding_windows(5, 50, 10)[0].middle == 2
+
+
+@pytest.mark.parametrize("args,name", [((0, 50, 10), "num_frames"), ((10, 0, 10), "size"), ((10, 5, -1), "stride"),
+                                       ((10.0, 5, 1), "num_frames"), ((10, True, 1), "size"),
+                                       ((10, 3, 5), "skip frames")])
+def test_bad_arguments_name_the_argument(args, name):
+    with pytest.raises(ValueError, match=name):
+        sliding_windows(*args)
+
+
+def test_windows_that_do_not_cover_the_video_are_refused():
+    with pytest.raises(ValueError, match="lie in no window"):
+        reporting_windows(sliding_windows(4, 4, 1), 6)

@@ -1,0 +1,137 @@
+"""``vmr adapt``: adapt a trained model to one video and write its outputs (:mod:`vmr.adapt.outputs`).
+
+``vmr adapt [--checkpoint C | --category K] --video V --masks M --out DIR [--renderer auto] [--device cpu]
+[--resume] [--no-<loss> ...]``
+
+``--video``: a video file (frames read with OpenCV, masks matched in sorted order), a folder of
+frame images (masks matched by file stem; DAVIS: ``JPEGImages/480p/SEQ`` with
+``--masks Annotations/480p/SEQ``), or a rendered ground-truth video folder (``vmr data video``:
+its own masks, no ground truth read). Frames are cropped by the project's one crop rule at the
+model's input size. Output masks are named like the input frames (their file stems; the mask
+files' stems for a video file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from .config import LAPLACIAN_WEIGHT, LOSS_NAMES, PAPER_LAPLACIAN_WEIGHT, AdaptConfig, AdaptWeights
+
+DEFAULTS = AdaptConfig()
+
+
+def _flag(name: str) -> str:
+    return "--no-" + name.replace("_", "-")
+
+
+def add_adapt_command(sub) -> argparse.ArgumentParser:
+    """Register ``adapt`` on the ``vmr`` command's subparsers."""
+    from vmr.model.predict import CATEGORIES
+
+    sp = sub.add_parser("adapt", help="adapt a trained model to one video (online adaptation, Li et al. 2020)",
+                        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    which = sp.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", default=None, help="model file or training checkpoint")
+    which.add_argument("--category", choices=CATEGORIES, default=None, help="use the shipped models/{category}.pt")
+    sp.add_argument("--video", required=True, help="video file, frame folder (DAVIS layout included) or rendered video")
+    sp.add_argument("--masks", default=None, help="folder of mask PNGs, one per frame (required for real videos)")
+    sp.add_argument("--out", required=True, help="output folder (checkpoint and outputs)")
+    sp.add_argument("--renderer", default="auto", help="renderer backend (auto: the fastest available)")
+    sp.add_argument("--device", default="cpu", help="cpu or cuda")
+    sp.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished window")
+    sp.add_argument("--image-size", type=int, default=None, help="crop size S (default: the model's)")
+    sp.add_argument("--window", type=int, default=DEFAULTS.window_size, help="frames per window N_w")
+    sp.add_argument("--stride", type=int, default=DEFAULTS.stride, help="window stride N_s")
+    sp.add_argument("--iterations", type=int, default=DEFAULTS.iterations, help="iterations per window N_t")
+    sp.add_argument("--batch-size", type=int, default=None, help="frames per iteration (default 8 on cpu, 16 on cuda)")
+    sp.add_argument("--lr", type=float, default=DEFAULTS.lr, help="Adam learning rate")
+    sp.add_argument("--seed", type=int, default=DEFAULTS.seed, help="seed of the batches and pairs")
+    sp.add_argument("--camera-hypotheses", type=int, default=DEFAULTS.camera_hypotheses,
+                    help="azimuths tried on the first window (1: none)")  # fmt: skip
+    sp.add_argument("--withhold-masks-every", type=int, default=DEFAULTS.withhold_masks_every,
+                    help="withhold the masks of frames whose index is 2 modulo this (0: none)")  # fmt: skip
+    sp.add_argument("--detach-base-invariance", action="store_true",
+                    help="detach the swapped-in base shape and the camera in the base-shape invariance loss")  # fmt: skip
+    sp.add_argument("--reset-adam", action="store_true", help="a fresh Adam state at every window")
+    sp.add_argument("--laplacian-weight", type=float, default=LAPLACIAN_WEIGHT,
+                    help=f"Laplacian weight (the paper's: {PAPER_LAPLACIAN_WEIGHT})")  # fmt: skip
+    for name in LOSS_NAMES:
+        sp.add_argument(_flag(name), dest=f"no_{name}", action="store_true", help=f"switch the {name} loss off")
+    sp.add_argument("--fps", type=float, default=DEFAULTS.fps, help="frame rate of the MP4 and the GLB animation")
+    sp.add_argument("--display-size", type=int, default=DEFAULTS.display_size, help="side of each MP4 panel")
+    sp.add_argument("--quiet", action="store_true", help="no progress bars")
+    sp.set_defaults(func=cmd_adapt)
+    return sp
+
+
+def config_from_args(args) -> AdaptConfig:
+    """The :class:`AdaptConfig` of parsed arguments (ValueError naming a bad value's option)."""
+    weights = dataclasses.replace(AdaptWeights(), laplacian=args.laplacian_weight)
+    off = {name: 0.0 for name in LOSS_NAMES if getattr(args, f"no_{name}")}
+    weights = dataclasses.replace(weights, **off)
+    if not weights.active():
+        raise ValueError("every loss is switched off (--no-...): nothing to optimise")
+    return AdaptConfig(window_size=args.window, stride=args.stride, iterations=args.iterations, lr=args.lr,
+                       batch_size=args.batch_size, seed=args.seed, weights=weights,
+                       camera_hypotheses=args.camera_hypotheses, withhold_masks_every=args.withhold_masks_every,
+                       detach_base_invariance=args.detach_base_invariance, carry_adam_state=not args.reset_adam,
+                       renderer=args.renderer, device=args.device, fps=args.fps,
+                       display_size=args.display_size)  # fmt: skip
+
+
+def open_video(video, masks, size: int):
+    """(items, names, full-frame masks or None) of ``--video`` / ``--masks`` (module docstring)."""
+    from vmr.data import RealVideo, RenderedVideo
+    from vmr.data.imageio import list_images
+
+    video = Path(video)
+    if not video.exists():
+        raise FileNotFoundError(f"--video {video}: no such file or folder")
+    index = video / "index.json"
+    if video.is_dir() and index.is_file() and json.loads(index.read_text()).get("kind") == "video":
+        if masks is not None:
+            raise ValueError(f"--video {video} is a rendered video with its own masks: drop --masks")
+        reader = RenderedVideo(video, ground_truth=False)
+        if reader.index.get("size") != size:
+            raise ValueError(f"--video {video} has {reader.index.get('size')} px crops but the model takes {size} px "
+                             "(pass --image-size, or render the video at the model's size)")  # fmt: skip
+        return reader, None, None
+    if masks is None:
+        raise ValueError("--masks: a real video needs a folder of per-frame masks (no segmenter is available yet)")
+    if not Path(masks).is_dir():
+        raise FileNotFoundError(f"--masks {masks}: no such folder")
+    reader = RealVideo(video, masks, size=size)
+    if video.is_dir():
+        files = list_images(video)
+        names = [files[i].stem for i in reader.frame_indices]
+    else:
+        stems = sorted(p.stem for p in Path(masks).glob("*.png"))
+        names = [stems[i] for i in reader.frame_indices]
+    gt = [reader.full_frame(i)[1] for i in range(len(reader))]
+    return reader, names, gt
+
+
+def cmd_adapt(args) -> int:
+    """Bad input raises ValueError / FileNotFoundError with a one-line message (``vmr.cli.main``
+    prints it as ``vmr adapt: error: ...`` and exits 2)."""
+    from vmr.model.predict import DEFAULT_IMAGE_SIZE, load_predictor_model, resolve_model_path
+
+    from .adapt import adapt
+
+    config = config_from_args(args)
+    path = resolve_model_path(args.checkpoint, args.category)
+    if args.image_size is not None and args.image_size < 32:
+        raise ValueError(f"--image-size {args.image_size}: expected >= 32")
+    model = load_predictor_model(path, "cpu")
+    size = int(args.image_size or (getattr(model, "meta", {}) or {}).get("image_size") or DEFAULT_IMAGE_SIZE)
+    items, names, gt = open_video(args.video, args.masks, size)
+    out = Path(args.out)
+    if out.exists() and (out / "adapt.ckpt.pt").exists() and not args.resume:
+        raise FileExistsError(f"--out {out} holds an adaptation checkpoint: pass --resume to continue it, or "
+                              "choose another folder")  # fmt: skip
+    result = adapt(model, items, config, out, resume=args.resume, progress=not args.quiet, names=names, gt_masks=gt)
+    print(f"adapted {len(result.frames)} frames in {result.seconds:.1f} s; outputs in {out}")
+    return 0
