@@ -201,3 +201,21 @@ def test_no_warp_cuda_warning(tmp_path):
                          env={**os.environ, "PYTHONWARNINGS": "ignore"})  # fmt: skip
     assert res.returncode == 0, res.stderr
     assert "NVIDIA CUDA driver" not in res.stderr + res.stdout
+
+
+@pytest.mark.parametrize("device, words", [("gpu", "not a torch device"), ("cuda", "not usable here")])
+def test_bad_or_unusable_device(capsys, tmp_path, files, device, words):
+    import torch
+
+    if device == "cuda" and torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    rc, _, err = run(capsys, "render", str(files["good.obj"]), "--device", device, "--out", str(tmp_path / "o" / "x.png"))
+    assert_one_line_error(rc, err, f"device '{device}'", words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_output_folder_that_is_a_file(capsys, tmp_path):
+    out = tmp_path / "file"
+    out.write_text("")
+    rc, _, err = run(capsys, "fit", "--out", str(out), "--steps", "1", "--quiet")
+    assert_one_line_error(rc, err, str(out), "is a file")

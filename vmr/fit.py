@@ -300,9 +300,11 @@ def fit(cfg: FitConfig, out: str | Path, resume: bool = False, progress: bool = 
         CheckpointError: ``resume`` with a checkpoint of other settings (each one named) or unreadable.
     """
     log = log or _stderr
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"output folder {str(out)!r} is a file")
     asked, cfg = cfg.renderer, replace(cfg, renderer=resolve(cfg.renderer, cfg.device))
     torch.manual_seed(cfg.seed)
-    out = Path(out)
     problem = setup(cfg)
     if asked == AUTO:  # announced once the inputs are known to be good
         log(f"renderer: {cfg.renderer} (auto: the fastest available on {cfg.device})")
