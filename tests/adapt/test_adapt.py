@@ -1,0 +1,151 @@
+"""The adaptation loop: exact resume after Ctrl-C, withheld frames never in a batch, camera hypotheses, offsets."""
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from renderers.cameras import WeakPerspectiveCamera, quaternion_to_matrix
+from tests.adapt.synthetic import write_video
+from tests.model.tiny import tiny_model
+from vmr.adapt.adapt import (
+    AdaptInterrupted,
+    VideoFrames,
+    _Run,
+    adapt,
+    azimuth_quaternion,
+    score_hypotheses,
+    with_camera_offset,
+)
+from vmr.adapt.config import AdaptConfig
+from vmr.data import RealVideo
+from vmr.model.model import Reconstruction
+from vmr.model.network import Prediction
+from vmr.model.objective import Objective, ObjectiveConfig
+
+S = 64
+SMALL = AdaptConfig(window_size=4, stride=2, iterations=2, batch_size=2, renderer="torch")
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    frames, masks, _ = write_video(tmp_path_factory.mktemp("video"), 6)
+    return RealVideo(frames, masks, size=S)
+
+
+@pytest.fixture(scope="module")
+def full(video, tmp_path_factory):
+    """An uninterrupted run (its folder: ``full.out``)."""
+    return adapt(tiny_model(), video, SMALL, tmp_path_factory.mktemp("full"), progress=False, write=False)
+
+
+def test_resume_after_ctrl_c_ends_as_the_uninterrupted_run(video, full, tmp_path):
+    assert [(w.start, w.stop) for w in full.windows] == [(0, 4), (2, 6)]
+    assert full.part_loss.startswith("stripes")  # every loss ran, the part loss included
+    assert {"mask", "texture", "laplacian", "arap", "texture_invariance", "base_invariance", "part"} <= set(full.log[0])
+
+    def stop(window, iteration, logged):
+        if (window, iteration) == (1, 0):
+            raise KeyboardInterrupt
+
+    with pytest.raises(AdaptInterrupted) as info:
+        adapt(tiny_model(), video, SMALL, tmp_path / "cut", progress=False, write=False, callback=stop)
+    assert info.value.checkpoint is not None and info.value.checkpoint.exists()
+    seen = []
+    model = tiny_model()
+    resumed = adapt(model, video, SMALL, tmp_path / "cut", resume=True, progress=False, write=False,
+                    callback=lambda w, i, logged: seen.append((w, i)))
+    assert seen == [(1, 0), (1, 1)]  # window 0 was not repeated; the unfinished window 1 was redone
+    for name in ("verts", "cam", "beta", "flow", "done"):
+        assert torch.equal(getattr(resumed.after, name), getattr(full.after, name)), name
+        assert torch.equal(getattr(resumed.before, name), getattr(full.before, name)), name
+    assert bool(full.after.done.all())
+    assert resumed.azimuth == full.azimuth and resumed.hypothesis_scores == full.hypothesis_scores
+    drop = {"seconds"}
+    assert [{k: v for k, v in r.items() if k not in drop} for r in resumed.log] == \
+        [{k: v for k, v in r.items() if k not in drop} for r in full.log]
+    reference = adapt(tiny_model(), video, SMALL, full.out, resume=True, progress=False, write=False)
+    assert torch.equal(reference.after.verts, full.after.verts)  # a finished run resumes to its own result
+    assert not torch.equal(full.after.verts, full.before.verts)  # adaptation changed something
+
+
+def test_resume_refuses_other_settings_or_another_video(video, full):
+    from vmr.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="iterations"):
+        adapt(tiny_model(), video, dataclasses.replace(SMALL, iterations=3), full.out, resume=True, progress=False,
+              write=False)
+    with pytest.raises(CheckpointError, match="another video"):
+        adapt(tiny_model(), [video[i] for i in range(5)], SMALL, full.out, resume=True, progress=False, write=False)
+
+
+def test_withheld_frames_are_never_in_a_batch(video):
+    items = [dict(video[i % len(video)], frame_index=i, id=f"{i:05d}") for i in range(13)]
+    cfg = dataclasses.replace(SMALL, window_size=5, stride=2, batch_size=3).resolved()
+    run = _Run(tiny_model(), VideoFrames.from_items(items), cfg, None)
+    withheld = {2, 7, 12}
+    assert set(torch.nonzero(run.withheld).reshape(-1).tolist()) == withheld
+    drawn = set()
+    for w in run.windows:
+        for it in range(6):
+            pick, perm = run.batch_of(w, it)
+            assert not set(pick.tolist()) & withheld
+            assert all(w.start <= p < w.stop for p in pick.tolist())
+            assert perm is not None and not bool((perm == torch.arange(len(pick))).any())
+            a, b = run.batch_of(w, it)
+            assert torch.equal(a, pick) and torch.equal(b, perm)  # a function of (seed, window, iteration)
+            drawn |= set(pick.tolist())
+    assert drawn == set(range(13)) - withheld
+
+
+def test_camera_offset_turns_the_mesh_about_y_before_the_camera():
+    g = torch.Generator().manual_seed(0)
+    verts = torch.randn(2, 10, 3, generator=g)
+    cam = torch.cat((torch.tensor([[0.8, 0.1, -0.2], [1.1, 0.0, 0.3]]),
+                     torch.nn.functional.normalize(torch.randn(2, 4, generator=g), dim=1)), 1)
+    rec = Reconstruction(verts, verts, WeakPerspectiveCamera.from_vector(cam), None,
+                         Prediction(None, None, None, cam, None), None)
+    off = azimuth_quaternion(90.0)
+    turned = with_camera_offset(rec, off)
+    r_y = quaternion_to_matrix(off[None])[0]
+    assert torch.allclose(r_y @ torch.tensor([0.0, 0.0, 1.0]), torch.tensor([1.0, 0.0, 0.0]), atol=1e-6)
+    expected = rec.camera.transform(verts @ r_y.T)
+    assert torch.allclose(turned.camera.transform(verts), expected, atol=1e-5)
+    assert torch.equal(turned.prediction.cam[:, :3], cam[:, :3])
+    assert with_camera_offset(rec, None) is rec
+
+
+class _Lopsided(torch.nn.Module):
+    """A stand-in model: the same mesh (a sphere drawn out toward +x, less toward +z) and camera for every image,
+    so that the silhouettes of the four azimuths differ."""
+
+    def __init__(self, template):
+        super().__init__()
+        self.register_buffer("faces", template.faces.long())
+        v = template.vertices.float() * torch.tensor([0.35, 0.35, 0.35])
+        v[:, 0] = torch.where(v[:, 0] > 0, v[:, 0] * 4.0, v[:, 0])  # long toward +x, short toward -x
+        v[:, 2] = torch.where(v[:, 2] > 0, v[:, 2] * 2.5, v[:, 2])  # longer toward +z than -z
+        self.register_buffer("verts", v)
+
+    def forward(self, images):
+        b = images.shape[0]
+        cam = torch.tensor([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]).expand(b, 7)
+        verts = self.verts[None].expand(b, -1, -1)
+        return Reconstruction(verts, verts, WeakPerspectiveCamera.from_vector(cam), None,
+                              Prediction(None, verts * 0, None, cam, None), None)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_hypotheses_find_the_azimuth_that_explains_the_masks(k):
+    from vmr.model.template import icosphere_template
+
+    template = icosphere_template(2)
+    model = _Lopsided(template)
+    objective = Objective(ObjectiveConfig(renderer="torch"), tiny_model(), S)
+    images = torch.zeros(2, 3, S, S)
+    rec = with_camera_offset(model(images), azimuth_quaternion(90.0 * k))
+    masks = (objective.silhouette(rec, model.faces) > 0.5).float()
+    scores = score_hypotheses(model, objective, images, masks, 4, "cpu")
+    assert max(range(4), key=scores.__getitem__) == k
+    assert math.isclose(scores[k], 1.0, abs_tol=1e-9) and min(scores) < 0.8
