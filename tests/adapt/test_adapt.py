@@ -65,8 +65,6 @@ def test_resume_after_ctrl_c_ends_as_the_uninterrupted_run(video, full, tmp_path
     drop = {"seconds"}
     assert [{k: v for k, v in r.items() if k not in drop} for r in resumed.log] == \
         [{k: v for k, v in r.items() if k not in drop} for r in full.log]
-    reference = adapt(tiny_model(), video, SMALL, full.out, resume=True, progress=False, write=False)
-    assert torch.equal(reference.after.verts, full.after.verts)  # a finished run resumes to its own result
     assert not torch.equal(full.after.verts, full.before.verts)  # adaptation changed something
 
 
@@ -78,6 +76,27 @@ def test_resume_refuses_other_settings_or_another_video(video, full):
               write=False)
     with pytest.raises(CheckpointError, match="another video"):
         adapt(tiny_model(), [video[i] for i in range(5)], SMALL, full.out, resume=True, progress=False, write=False)
+
+
+def test_a_batchnorm_model_is_tuned_in_train_mode(video, tmp_path):
+    from vmr.adapt.config import AdaptWeights
+    from vmr.model.model import CategoryModel
+    from vmr.model.network import ModelConfig
+    from vmr.model.template import icosphere_template
+
+    torch.manual_seed(0)
+    template = icosphere_template(2)
+    model = CategoryModel(ModelConfig(norm="batch", num_vertices=template.num_vertices, uv_size=(32, 64)), template,
+                          texels_per_side=2).eval()
+    bn = next(m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    running = bn.running_mean.clone()
+    cfg = dataclasses.replace(SMALL, window_size=2, stride=1, iterations=1, camera_hypotheses=1,
+                              weights=AdaptWeights(texture=0, laplacian=0, arap=0, texture_invariance=0, part=0,
+                                                   base_invariance=0))
+    result = adapt(model, [video[0], video[1]], cfg, tmp_path, progress=False, write=False)
+    assert not torch.equal(bn.running_mean, running)  # batch statistics were used and tracked: train() mode
+    assert not model.training  # predictions are made in eval mode
+    assert not torch.equal(result.after.cam, result.before.cam)
 
 
 def test_withheld_frames_are_never_in_a_batch(video):

@@ -5,6 +5,7 @@
 - :mod:`vmr.adapt.losses`: the swap losses (texture and base-shape invariance) over a derangement;
 - :mod:`vmr.adapt.adapt`: :func:`adapt` (the loop, camera hypotheses, checkpoints, resume) and the
   :class:`PartLoss` seam for the part-correspondence loss (``vmr.adapt.parts``);
+- :mod:`vmr.adapt.partloss`: :class:`PartLossAdapter` (``vmr.adapt.parts`` behind that seam);
 - :mod:`vmr.adapt.outputs`: meshes, masks, JSON, metrics, MP4, animated GLB;
 - :mod:`vmr.adapt.cli`: ``add_adapt_command(sub)``.
 
