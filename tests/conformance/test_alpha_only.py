@@ -86,26 +86,32 @@ def test_alpha_only_equals_the_full_alpha_channel(backend, dtype, mode, scene):
     assert alpha.shape == (fv.shape[0], 1, *SIZE) and alpha.dtype == dtype
     assert 0.02 < float((alpha > 0).double().mean()) < 0.98  # the scene covers part of the image
     assert _soft(mode) == bool(g_full.abs().sum() > 0)  # a gradient exactly where alpha has one
+    _assert_same(backend, a_full, g_full, alpha, g_alpha)
+
+
+def _assert_same(backend, a_full, g_full, alpha, g_alpha):
     if _deterministic(backend):  # the same sums in the same order: bit for bit
         assert torch.equal(alpha[:, 0], a_full)
         assert torch.equal(g_alpha, g_full)
     else:  # atomics reorder the per-pixel and per-face sums
-        eps = torch.finfo(dtype).eps
+        eps = torch.finfo(alpha.dtype).eps
         torch.testing.assert_close(alpha[:, 0], a_full, rtol=0, atol=8 * eps)
         torch.testing.assert_close(g_alpha, g_full, rtol=0, atol=1e3 * eps * float(g_full.abs().max()) + 1e-30)
 
 
 def test_alpha_only_many_chunks_torch():
-    """The torch backend's chunked accumulation (checkpointed chunks) gives the same bits."""
-    settings = renderers.RasterSettings(image_size=SIZE, sigma=2e-3, chunk_mb=0.02)
+    """The torch backend's chunked accumulation (checkpointed chunks) gives the alpha-only path the
+    same results as the full path, and as one chunk to rounding."""
+    chunked = renderers.RasterSettings(image_size=SIZE, sigma=2e-3, chunk_mb=0.02)
+    one = chunked.replace(chunk_mb=512.0)
     fv = _sphere(torch.float64)
     upstream = torch.randn(2, *SIZE, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    one = renderers.RasterSettings(image_size=SIZE, sigma=2e-3)
-    for s in (settings, one):
-        a_full, g_full, alpha, g_alpha = _full_and_alpha("torch", fv, s, upstream)
-        assert torch.equal(alpha[:, 0], a_full) and torch.equal(g_alpha, g_full)
-    _, _, alpha_one, g_one = _full_and_alpha("torch", fv, one, upstream)
-    torch.testing.assert_close(alpha, alpha_one, rtol=0, atol=1e-15)
+    results = {}
+    for s in (chunked, one):
+        results[s.chunk_mb] = _full_and_alpha("torch", fv, s, upstream)
+        _assert_same("torch", *results[s.chunk_mb])
+    torch.testing.assert_close(results[0.02][2], results[512.0][2], rtol=0, atol=1e-15)
+    torch.testing.assert_close(results[0.02][3], results[512.0][3], rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("mode", SOFT_MODES, ids=_ids)
