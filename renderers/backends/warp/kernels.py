@@ -18,6 +18,10 @@ term by term:
 - ``face_setup`` / ``tile_entries``: per-face grown boxes, pixel ranges and tile entries (the
   torch functions of ``binning`` are their reference).
 - the kernels apply the exact grown-box test (``binning.in_grown_box``) per pair.
+- ``channels`` (4 RGBA, 1 alpha only: ``RasterSettings(channels="alpha")``): with 1 the forward
+  computes no w', depth, RGB test, softmax or colour and writes a (B, 1, H, W) image, and the
+  backward reads that image's gradient and adds coverage gradients only (no texture gradient).
+  Alpha and its gradients are the same operations in the same order as with 4.
 
 Modes are int kernel arguments (branches, not recompiles); sigma, gamma, image size, ... are
 arguments too, so each scalar type compiles once per process (then cached on disk by warp).
