@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 
@@ -90,6 +91,14 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _set_threads(n: int) -> None:
+    """n CPU threads for torch, the warp backend's launches and Dr.Jit's LLVM pool (where loaded)."""
+    os.environ["VMR_WARP_THREADS"] = str(n)
+    torch.set_num_threads(n)
+    if renderers.available().get("drjit") == "available":
+        sys.modules["drjit"].set_thread_count(n)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m vmr_bench.bm_silhouette", description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="64,128", help="image sizes, comma separated (default 64,128)")
@@ -97,9 +106,15 @@ def main(argv=None) -> int:
     p.add_argument("--backends", default=None, help="comma list (default: every available one)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads of every backend (torch.set_num_threads, VMR_WARP_THREADS, drjit's pool)")
     a = p.parse_args(argv)
     if a.repeats < 1:
         p.error(f"--repeats={a.repeats}: expected a positive integer")
+    if a.threads is not None:
+        if a.threads < 1:
+            p.error(f"--threads={a.threads}: expected a positive integer")
+        _set_threads(a.threads)
     try:
         sizes = [int(s) for s in a.sizes.split(",") if s.strip()]
     except ValueError:
