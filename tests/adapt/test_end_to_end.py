@@ -151,3 +151,20 @@ def test_user_errors_are_one_line(run, tmp_path, capsys, monkeypatch):
     assert run_vmr(again, add_adapt_command, monkeypatch) == 2
     err = capsys.readouterr().err.strip()
     assert "--resume" in err and "\n" not in err
+
+
+def test_davis_layout_finds_its_annotations_and_names_masks_like_the_frames(tmp_path):
+    from vmr.adapt.cli import open_video
+
+    frames, masks, names = write_video(tmp_path / "tmp", 2, ["00000", "00001"])
+    seq_frames = tmp_path / "DAVIS" / "JPEGImages" / "480p" / "seq"
+    seq_masks = tmp_path / "DAVIS" / "Annotations" / "480p" / "seq"
+    seq_frames.mkdir(parents=True)
+    seq_masks.mkdir(parents=True)
+    for n in names:
+        Image.open(frames / f"{n}.png").convert("RGB").save(seq_frames / f"{n}.jpg", quality=95)
+        (seq_masks / f"{n}.png").write_bytes((masks / f"{n}.png").read_bytes())
+    items, got_names, gt = open_video(seq_frames, None, TINY_IMAGE_SIZE)
+    assert got_names == names and len(items) == 2
+    assert [m.shape for m in gt] == [(H, W)] * 2
+    assert items[0]["image"].shape == (3, TINY_IMAGE_SIZE, TINY_IMAGE_SIZE)

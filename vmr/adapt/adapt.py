@@ -368,7 +368,8 @@ class _Run:
         return pick, perm
 
     def losses(self, window: Window, pick: torch.Tensor, perm: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        """Unweighted loss terms of one batch, by :class:`AdaptWeights` names (active ones only)."""
+        """Unweighted loss terms of one batch, by :class:`AdaptWeights` names (active ones only; the swap
+        losses need a pair, so a batch of one frame, e.g. a window with one trainable frame, has none)."""
         w = self.cfg.weights
         images = self.frames.images[pick].to(self.device)
         masks = self.frames.masks[pick].to(self.device)

@@ -4,8 +4,8 @@
 [--resume] [--no-<loss> ...]``
 
 ``--video``: a video file (frames read with OpenCV, masks matched in sorted order), a folder of
-frame images (masks matched by file stem; DAVIS: ``JPEGImages/480p/SEQ`` with
-``--masks Annotations/480p/SEQ``), or a rendered ground-truth video folder (``vmr data video``:
+frame images (masks matched by file stem; DAVIS: ``JPEGImages/480p/SEQ`` finds
+``Annotations/480p/SEQ`` when ``--masks`` is not given), or a rendered ground-truth video folder (``vmr data video``:
 its own masks, no ground truth read). Frames are cropped by the project's one crop rule at the
 model's input size. Output masks are named like the input frames (their file stems; the mask
 files' stems for a video file).
@@ -37,7 +37,8 @@ def add_adapt_command(sub) -> argparse.ArgumentParser:
     which.add_argument("--checkpoint", default=None, help="model file or training checkpoint")
     which.add_argument("--category", choices=CATEGORIES, default=None, help="use the shipped models/{category}.pt")
     sp.add_argument("--video", required=True, help="video file, frame folder (DAVIS layout included) or rendered video")
-    sp.add_argument("--masks", default=None, help="folder of mask PNGs, one per frame (required for real videos)")
+    sp.add_argument("--masks", default=None,
+                    help="folder of mask PNGs, one per frame (needed for real videos; DAVIS frames find theirs)")
     sp.add_argument("--out", required=True, help="output folder (checkpoint and outputs)")
     sp.add_argument("--renderer", default="auto", help="renderer backend (auto: the fastest available)")
     sp.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -82,6 +83,15 @@ def config_from_args(args) -> AdaptConfig:
                        display_size=args.display_size)  # fmt: skip
 
 
+def davis_annotations(frames: Path) -> Path | None:
+    """``ROOT/Annotations/RES/SEQ`` for DAVIS frames ``ROOT/JPEGImages/RES/SEQ`` when that folder exists, else None."""
+    frames = Path(frames)
+    if len(frames.parents) < 3 or frames.parents[1].name != "JPEGImages":
+        return None
+    masks = frames.parents[2] / "Annotations" / frames.parent.name / frames.name
+    return masks if masks.is_dir() else None
+
+
 def open_video(video, masks, size: int):
     """(items, names, full-frame masks or None) of ``--video`` / ``--masks`` (module docstring)."""
     from vmr.data import RealVideo, RenderedVideo
@@ -99,6 +109,8 @@ def open_video(video, masks, size: int):
             raise ValueError(f"--video {video} has {reader.index.get('size')} px crops but the model takes {size} px "
                              "(pass --image-size, or render the video at the model's size)")  # fmt: skip
         return reader, None, None
+    if masks is None:
+        masks = davis_annotations(video)
     if masks is None:
         raise ValueError("--masks: a real video needs a folder of per-frame masks (no segmenter is available yet)")
     if not Path(masks).is_dir():
