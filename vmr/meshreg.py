@@ -18,7 +18,7 @@ def uniform_laplacian(verts: torch.Tensor, edge_index: torch.Tensor) -> torch.Te
     """verts (B, V, 3), edges (E, 2) -> (B, V, 3) vertex minus the mean of its neighbours."""
     b, v, _ = verts.shape
     i, j = edge_index[:, 0], edge_index[:, 1]
-    summed = torch.zeros_like(verts).index_add(1, i, verts[:, j]).index_add(1, j, verts[:, i])
+    summed = torch.zeros_like(verts).index_add(1, i, verts.index_select(1, j)).index_add(1, j, verts.index_select(1, i))
     deg = torch.zeros(v, dtype=verts.dtype, device=verts.device).index_add(
         0, torch.cat((i, j)), torch.ones(2 * len(i), dtype=verts.dtype, device=verts.device)
     )
@@ -32,11 +32,13 @@ def laplacian_loss(verts: torch.Tensor, edge_index: torch.Tensor) -> torch.Tenso
 
 def edge_length_loss(verts: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
     """Variance of edge lengths relative to their mean squared (keeps triangles even)."""
-    d = (verts[:, edge_index[:, 0]] - verts[:, edge_index[:, 1]]).norm(dim=-1)
+    d = (verts.index_select(1, edge_index[:, 0]) - verts.index_select(1, edge_index[:, 1])).norm(dim=-1)
     return ((d - d.mean(dim=1, keepdim=True)) ** 2).mean() / d.mean().detach().clamp(min=1e-12) ** 2
 
 
 # ---------------------------------------------------------------------------------------------
+# Every gather of vertex rows uses index_select: its backward adds a vertex's edges in index order
+# on the CPU, where advanced indexing's backward adds float32 rows with atomics (run-to-run order).
 # The reconstruction model's regularisers: Laplacian (uniform or cotangent) and ARAP energies.
 # Index tensors of the fixed template topology are built once (MeshTopology.from_faces); every
 # energy is a handful of gathers and index_adds over them (no loop over vertices).
@@ -143,7 +145,7 @@ def weighted_laplacian(verts: torch.Tensor, topology: MeshTopology, weights: tor
     w = weights.to(verts.dtype).expand(b, len(topology.edges))
     wd = torch.cat((w, w), dim=1)  # (B, 2E) per directed edge
     total = verts.new_zeros(b, v).index_add(1, topology.src, wd)
-    mean = verts.new_zeros(b, v, 3).index_add(1, topology.src, wd.unsqueeze(-1) * verts[:, topology.dst])
+    mean = verts.new_zeros(b, v, 3).index_add(1, topology.src, wd.unsqueeze(-1) * verts.index_select(1, topology.dst))
     ok = total > 0
     return torch.where(ok.unsqueeze(-1), verts - mean / torch.where(ok, total, 1).unsqueeze(-1), 0)
 
@@ -266,8 +268,8 @@ def _arap_terms(verts: torch.Tensor, base: torch.Tensor, topology: MeshTopology)
         raise ValueError(f"base: expected batch 1 or {verts.shape[0]} (as verts), got {vb.shape[0]}")
     w = cotangent_weights(vb, topology).clamp(min=0)
     wd = torch.cat((w, w), dim=1)
-    e = verts[:, topology.src] - verts[:, topology.dst]
-    eb = vb[:, topology.src] - vb[:, topology.dst]
+    e = verts.index_select(1, topology.src) - verts.index_select(1, topology.dst)
+    eb = vb.index_select(1, topology.src) - vb.index_select(1, topology.dst)
     return wd, e, eb
 
 

@@ -227,7 +227,7 @@ def expand_symmetric(half: torch.Tensor, symmetry: Symmetry) -> torch.Tensor:
     index = symmetry.expand_index.to(half.device)
     sign = torch.ones(index.numel(), 3, dtype=half.dtype, device=half.device)
     sign[:, 0] = symmetry.x_sign.to(half)
-    return half[:, index] * sign
+    return half.index_select(1, index) * sign
 
 
 def half_of(vertices: torch.Tensor, symmetry: Symmetry) -> torch.Tensor:
