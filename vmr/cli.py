@@ -296,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_model_commands(sub)
     add_predict_command(sub)
     add_evaluate_command(sub)
+    from .adapt.cli import add_adapt_command
+
+    add_adapt_command(sub)
     return p
 
 
