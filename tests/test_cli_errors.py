@@ -219,3 +219,18 @@ def test_output_folder_that_is_a_file(capsys, tmp_path):
     out.write_text("")
     rc, _, err = run(capsys, "fit", "--out", str(out), "--steps", "1", "--quiet")
     assert_one_line_error(rc, err, str(out), "is a file")
+
+
+def test_resume_with_other_settings_names_each(capsys, tmp_path):
+    """Checked before any work: a checkpoint whose config has other views and sigma (the step count may differ)."""
+    from dataclasses import asdict, replace
+
+    from vmr.checkpoint import atomic_torch_save
+    from vmr.fit import FitConfig
+
+    saved = replace(FitConfig(renderer="torch"), views=3, sigma=1e-3, steps=50)
+    atomic_torch_save({"config": asdict(saved), "step": 50}, tmp_path / "checkpoint.pt")
+    rc, _, err = run(capsys, "fit", "--renderer", "torch", "--out", str(tmp_path), "--resume", "--quiet")
+    assert_one_line_error(rc, err, str(tmp_path / "checkpoint.pt"), "views: checkpoint 3, now 8",
+                          "sigma: checkpoint 0.001, now 0.0001", "only steps may change")  # fmt: skip
+    assert "steps: checkpoint" not in err

@@ -226,17 +226,18 @@ def _stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def _resume(state: State, path: Path, cfg: FitConfig, log: Callable[[str], None]) -> None:
+def _resumable(path: Path, cfg: FitConfig, log: Callable[[str], None]) -> dict | None:
+    """The checkpoint at ``path`` if it fits ``cfg`` (CheckpointError naming what does not); None,
+    said on ``log``, when there is none."""
     if not path.exists():
         log(f"resume: no checkpoint at {path}; starting at step 0")
-        return
+        return None
     ck = load_checkpoint(path, map_location=cfg.device)
     check_config(ck.get("config", {}), asdict(cfg), RESUMABLE, source=str(path))
     if int(ck["step"]) > cfg.steps:
         raise CheckpointError(f"{path} is at step {ck['step']}, beyond steps={cfg.steps}; ask for {ck['step']} "
                               "steps or more to resume it")  # fmt: skip
-    state.load_checkpoint(ck)
-    log(f"resuming {path} at step {state.step} of {cfg.steps}")
+    return ck
 
 
 def _train(problem: Problem, state: State, cfg: FitConfig, ckpt: Path, progress: bool,
@@ -305,13 +306,15 @@ def fit(cfg: FitConfig, out: str | Path, resume: bool = False, progress: bool = 
         raise NotADirectoryError(f"output folder {str(out)!r} is a file")
     asked, cfg = cfg.renderer, replace(cfg, renderer=resolve(cfg.renderer, cfg.device))
     torch.manual_seed(cfg.seed)
+    ckpt = out / CHECKPOINT
+    ck = _resumable(ckpt, cfg, log) if resume else None  # checked before the (slower) setup
     problem = setup(cfg)
+    state = State.new(problem, cfg)
+    if ck is not None:
+        state.load_checkpoint(ck)
+        log(f"resuming {ckpt} at step {state.step} of {cfg.steps}")
     if asked == AUTO:  # announced once the inputs are known to be good
         log(f"renderer: {cfg.renderer} (auto: the fastest available on {cfg.device})")
-    state = State.new(problem, cfg)
-    ckpt = out / CHECKPOINT
-    if resume:
-        _resume(state, ckpt, cfg, log)
     start = state.step
     elapsed = _train(problem, state, cfg, ckpt, progress, callback)
     summary = dict(config=asdict(cfg), **evaluate(problem, state, cfg),
