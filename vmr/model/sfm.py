@@ -61,6 +61,7 @@ class SfmSettings:
     impute_iterations: the most completion passes of step 2.
     impute_tolerance: stop when no imputed entry moves more than this (NDC) in a pass.
     refine_iterations: rounds of the weak-perspective alternation of step 3 (0: none).
+    restarts: random metric upgrades tried besides the two deterministic ones (0: none).
     min_visible: images with fewer visible keypoints are left out (a weak-perspective camera
         has 6 degrees of freedom; 3 points leave a two-fold ambiguity).
     radius: the 3-D keypoints' largest distance from their centroid.
@@ -69,11 +70,12 @@ class SfmSettings:
     impute_iterations: int = 200
     impute_tolerance: float = 1e-8
     refine_iterations: int = 30
+    restarts: int = 4
     min_visible: int = 4
     radius: float = 1.0
 
     def __post_init__(self):
-        for name, low in (("impute_iterations", 1), ("refine_iterations", 0), ("min_visible", 3)):
+        for name, low in (("impute_iterations", 1), ("refine_iterations", 0), ("restarts", 0), ("min_visible", 3)):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
                 raise ValueError(f"SfmSettings.{name}={v!r}: expected an int >= {low}")
@@ -357,6 +359,87 @@ def _refine(x, vis, scale, rot, trans, shape, iterations: int):
     return best
 
 
+_FLAT = 1e-2  # a shape whose smallest principal extent is below this fraction of its largest is degenerate
+_SUBSET_DROPS = 3  # subsets of images with >= K - d visible keypoints, d < _SUBSET_DROPS, also seed the search
+_SCREEN = 8  # refinement rounds each candidate start gets before the best one is refined fully
+
+
+def _initial_shapes(xs: torch.Tensor, vs: torch.Tensor, settings: SfmSettings):
+    """Candidate 3-D keypoints (K, 3) (centroid 0) from affine factorisations of several image subsets.
+
+    Subsets: all images, and those with at least K - d visible keypoints (d < ``_SUBSET_DROPS``;
+    fewer entries to impute, so less pull toward a low-rank completion) when they hold >= 4
+    images seeing every keypoint twice. Each factorisation gives two metric upgrades: the linear
+    one (:func:`metric_upgrade`, which an indefinite G collapses toward rank 1) and
+    Q = chol((m^T m)^-1), which makes the affine cameras' rows isotropic on average (always
+    full rank), and ``restarts`` random ones Q exp(A) (A (3, 3) Gaussian of scale 0.7, a fixed seed,
+    so results are reproducible). Yields (shape, completion passes).
+    """
+    k = vs.shape[1]
+    counts = vs.sum(1)
+    subsets = [torch.ones_like(counts, dtype=torch.bool)]
+    for d in range(_SUBSET_DROPS):
+        sub = counts >= k - d
+        if 4 <= int(sub.sum()) < len(counts) and bool((vs[sub].sum(0) >= 2).all()):
+            if not any(torch.equal(sub, s) for s in subsets):
+                subsets.append(sub)
+    for sub in subsets:
+        w = xs[sub].permute(0, 2, 1).reshape(-1, k)
+        _, m, v, passes = affine_factorization(w, vs[sub].repeat_interleave(2, dim=0), settings)
+        iso = torch.linalg.cholesky(torch.linalg.inv(m.T @ m))
+        for q in (metric_upgrade(m), iso):
+            yield (torch.linalg.inv(q) @ v).T, passes
+        if sub is not subsets[-1]:
+            continue  # random restarts from the best-observed subset only (the last one)
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(settings.restarts):
+            a = torch.randn(3, 3, generator=gen, dtype=m.dtype).to(m.device)
+            q = iso @ torch.linalg.matrix_exp(0.7 * a)
+            yield (torch.linalg.inv(q) @ v).T, passes
+
+
+def _flatness(shape: torch.Tensor) -> float:
+    """Smallest over largest singular value of the centred (K, 3) shape (0 for a plane or a line)."""
+    sv = torch.linalg.svdvals(shape - shape.mean(0))
+    return float(sv[-1] / sv[0].clamp(min=1e-300))
+
+
+def _best_start(xs: torch.Tensor, vs: torch.Tensor, settings: SfmSettings):
+    """Refine every candidate of :func:`_initial_shapes` and keep the lowest-residual non-degenerate one.
+
+    Every candidate gets ``_SCREEN`` refinement rounds; the best one the rest of ``refine_iterations``.
+
+    Each candidate's cameras come from the shape alone (resection of every image, mirrored copies
+    included), so a subset's factorisation seeds all cameras. Returns (residual, scale (M,),
+    rot (M, 3, 3), trans (M, 2), shape (K, 3), completion passes of the full set).
+
+    Raises:
+        ValueError: every candidate collapses onto a plane or a line (``_FLAT``).
+    """
+    m_obs = xs.shape[0]
+    eye = torch.eye(3, dtype=xs.dtype, device=xs.device).repeat(m_obs, 1, 1)
+    best, flat, iterations = None, [], None
+    screen = min(_SCREEN, settings.refine_iterations)
+    for shape, passes in _initial_shapes(xs, vs, settings):
+        iterations = passes if iterations is None else iterations
+        shape = shape / shape.norm(dim=1).max().clamp(min=1e-300)
+        cams = _solve_cameras(xs, vs, xs.new_ones(m_obs), eye, xs.new_zeros(m_obs, 2), shape)
+        res, *state = _refine(xs, vs, *cams, shape, screen)
+        ratio = _flatness(state[-1])
+        if ratio < _FLAT:
+            flat.append(ratio)
+        elif best is None or res < best[0]:
+            best = (res, *state)
+    if best is not None and settings.refine_iterations > screen:
+        best = _refine(xs, vs, *best[1:], settings.refine_iterations - screen)
+    if best is None:
+        raise ValueError(
+            f"keypoints: every factorisation collapsed to a flat structure (smallest / largest extent "
+            f"{max(flat):.2g} < {_FLAT}); the views do not determine a 3-D shape"
+        )
+    return (*best, iterations)
+
+
 # ----------------------------------------------------------------------------------------------
 # the whole factorisation
 
@@ -403,17 +486,10 @@ def orthographic_sfm(keypoints, visible, flip_permutation=None, settings: SfmSet
             f"keypoints: keypoint(s) {bad} visible in fewer than 2 of the valid images (mirrored copies included); "
             "drop them or add images"
         )
-    m_obs = xs.shape[0]
-    w = xs.permute(0, 2, 1).reshape(2 * m_obs, k)
-    t, m, v, iterations = affine_factorization(w, vs.repeat_interleave(2, dim=0), settings)
-    q = metric_upgrade(m)
-    scale, rot = _scaled_rotations((m @ q).reshape(m_obs, 2, 3))
-    shape = (torch.linalg.inv(q) @ v).T  # (K, 3), centroid 0
-    trans = t.reshape(m_obs, 2)
-    res, scale, rot, trans, shape = _refine(xs, vs, scale, rot, trans, shape, settings.refine_iterations)
+    res, scale, rot, trans, shape, iterations = _best_start(xs, vs, settings)
     radius = float(shape.norm(dim=1).max())
     shape, scale = shape * (settings.radius / radius), scale * (radius / settings.radius)
-    n_valid = m_obs // copies
+    n_valid = xs.shape[0] // copies
     # left-out images: identity rotation, the median scale, the visible keypoints' mean (or 0)
     all_scale = torch.full((n,), float(scale[:n_valid].median()), dtype=x.dtype, device=x.device)
     all_rot = torch.eye(3, dtype=x.dtype, device=x.device).repeat(n, 1, 1)
