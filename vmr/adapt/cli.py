@@ -29,20 +29,27 @@ def _flag(name: str) -> str:
 
 def add_adapt_command(sub) -> argparse.ArgumentParser:
     """Register ``adapt`` on the ``vmr`` command's subparsers."""
-    from vmr.model.predict import CATEGORIES
-
     sp = sub.add_parser("adapt", help="adapt a trained model to one video (online adaptation, Li et al. 2020)",
                         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    which = sp.add_mutually_exclusive_group(required=True)
-    which.add_argument("--checkpoint", default=None, help="model file or training checkpoint")
-    which.add_argument("--category", choices=CATEGORIES, default=None, help="use the shipped models/{category}.pt")
     sp.add_argument("--video", required=True, help="video file, frame folder (DAVIS layout included) or rendered video")
     sp.add_argument("--masks", default=None,
                     help="folder of mask PNGs, one per frame (needed for real videos; DAVIS frames find theirs)")
     sp.add_argument("--out", required=True, help="output folder (checkpoint and outputs)")
+    sp.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished window")
+    add_adapt_options(sp)
+    sp.set_defaults(func=cmd_adapt)
+    return sp
+
+
+def add_adapt_options(sp) -> None:
+    """The model (``--checkpoint`` | ``--category``) and every adaptation option (shared with ``vmr adapt-many``)."""
+    from vmr.model.predict import CATEGORIES
+
+    which = sp.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", default=None, help="model file or training checkpoint")
+    which.add_argument("--category", choices=CATEGORIES, default=None, help="use the shipped models/{category}.pt")
     sp.add_argument("--renderer", default="auto", help="renderer backend (auto: the fastest available)")
     sp.add_argument("--device", default="cpu", help="cpu or cuda")
-    sp.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished window")
     sp.add_argument("--image-size", type=int, default=None, help="crop size S (default: the model's)")
     sp.add_argument("--window", type=int, default=DEFAULTS.window_size, help="frames per window N_w")
     sp.add_argument("--stride", type=int, default=DEFAULTS.stride, help="window stride N_s")
@@ -64,8 +71,6 @@ def add_adapt_command(sub) -> argparse.ArgumentParser:
     sp.add_argument("--fps", type=float, default=DEFAULTS.fps, help="frame rate of the MP4 and the GLB animation")
     sp.add_argument("--display-size", type=int, default=DEFAULTS.display_size, help="side of each MP4 panel")
     sp.add_argument("--quiet", action="store_true", help="no progress bars")
-    sp.set_defaults(func=cmd_adapt)
-    return sp
 
 
 def config_from_args(args) -> AdaptConfig:
