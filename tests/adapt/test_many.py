@@ -1,7 +1,8 @@
 """``vmr adapt-many``: 2 tiny rendered videos (procedural bird, 3 frames, 64 px) with a tiny untrained model,
 1 iteration, windows of 2, on the process pool (through the command line, with a third video whose masks
-folder is missing) and on Ray (a local 1-CPU cluster; skipped without ray); a finished video is skipped; a
-video whose outputs were lost resumes from its checkpoint; the list's format errors."""
+folder is missing) and on Ray (a local 2-CPU cluster, 1 CPU a video; skipped without ray); a finished
+video is skipped; an interrupted video resumes from its last finished window; the list's format errors;
+--ray without ray."""
 
 import json
 
@@ -92,20 +93,38 @@ def test_a_finished_video_is_skipped(pool_run, inputs, capsys):
     assert json.loads((out / SUMMARY_JSON).read_text())["counts"] == {"done": 0, "skipped": 2, "failed": 0}
 
 
-def test_a_video_without_its_outputs_resumes_from_its_checkpoint(pool_run, inputs, tmp_path):
-    import shutil
+def test_an_interrupted_video_resumes_from_its_last_finished_window(pool_run, inputs, tmp_path):
+    from vmr.adapt.adapt import AdaptInterrupted, adapt
+    from vmr.adapt.cli import open_video
+    from vmr.model.predict import load_predictor_model
 
-    folder = tmp_path / "bird1"
-    shutil.copytree(pool_run["out"] / "bird1", folder)
-    (folder / DONE).unlink()
-    (folder / "metrics.json").unlink()
     job = next(j for j in read_video_list(str(inputs["root"] / "videos.txt")) if j.name == "bird1")
-    row = run_video(job, ManySettings(str(inputs["model"]), 64, _config(), threads=1), str(tmp_path))
+    settings = ManySettings(str(inputs["model"]), 64, _config(), threads=1)
+    items, names, gt = open_video(job.video, job.masks, settings.image_size)
+
+    def stop_in_window_1(window, iteration, logged):
+        if window == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(AdaptInterrupted):
+        adapt(load_predictor_model(settings.model), items, settings.config, tmp_path / "bird1", progress=False,
+              names=names, gt_masks=gt, callback=stop_in_window_1)  # fmt: skip
+    first = json.loads(json.dumps(_checkpoint_log(tmp_path / "bird1")))
+    assert len(first) == 1  # window 0 finished, window 1 did not
+    row = run_video(job, settings, str(tmp_path))
     assert row["status"] == "done", row["error"]
-    old = json.loads((pool_run["out"] / "bird1" / "metrics.json").read_text())["windows"]
-    new = json.loads((folder / "metrics.json").read_text())["windows"]
-    assert new == old  # the windows' logs (their timings included) come from the checkpoint: none was redone
-    assert (folder / DONE).is_file()
+    log = json.loads((tmp_path / "bird1" / "metrics.json").read_text())["windows"]
+    assert len(log) == row["windows"] and log[0] == first[0]  # window 0's log (its timing too) was not redone
+    # every batch is a function of (seed, window, iteration): resumed, it ends as the uninterrupted pool run did
+    pool = next(r for r in pool_run["summary"]["videos"] if r["name"] == "bird1")
+    assert row["J_after"] == pytest.approx(pool["J_after"], abs=1e-6)
+
+
+def _checkpoint_log(folder):
+    from vmr.adapt.adapt import CHECKPOINT
+    from vmr.checkpoint import load_checkpoint
+
+    return load_checkpoint(folder / CHECKPOINT)["log"]
 
 
 def test_ray_adapts_both_videos_as_the_pool_does(pool_run, inputs):
@@ -114,7 +133,7 @@ def test_ray_adapts_both_videos_as_the_pool_does(pool_run, inputs):
     settings = ManySettings(str(inputs["model"]), 64, _config(), threads=1)
     out = inputs["root"] / "ray"
     rows = run_many(jobs, settings, out, ray=True, progress=False,
-                    ray_init={"num_cpus": 1, "include_dashboard": False, "log_to_driver": False})  # fmt: skip
+                    ray_init={"num_cpus": 2, "include_dashboard": False, "log_to_driver": False})  # fmt: skip
     assert [r["status"] for r in rows] == ["done", "done"], [r["error"] for r in rows]
     pool = {r["name"]: r for r in pool_run["summary"]["videos"]}
     for r in rows:

@@ -287,7 +287,8 @@ def run_ray(jobs: list[VideoJob], settings: ManySettings, out_root: Path, on_row
 
 
 def run_many(jobs: list[VideoJob], settings: ManySettings, out, workers: int = 1, ray: bool = False,
-             ray_address: str | None = None, ray_init: dict | None = None, progress: bool = True) -> list[dict]:  # fmt: skip
+             ray_address: str | None = None, ray_init: dict | None = None,
+             progress: bool = True) -> list[dict]:  # fmt: skip
     """Adapt to every video of ``jobs`` into ``out/<name>``, skipping finished ones; writes the
     summary (:func:`write_summary`) and returns its rows in the list's order.
 
@@ -339,8 +340,11 @@ def row_line(row: dict) -> str:
             f"J {_fmt(row['J_before'])} -> {_fmt(row['J_after'])}")  # fmt: skip
 
 
-SUMMARY_COLUMNS = (("name", "video"), ("frames", "frames"), ("windows", "windows"), ("seconds", "time (s)"),
-                   ("J_before", "J before"), ("J_after", "J after"), ("status", "status"), ("error", "error"))  # fmt: skip
+#: (row key, column title) of the summary table.
+SUMMARY_COLUMNS = (
+    ("name", "video"), ("frames", "frames"), ("windows", "windows"), ("seconds", "time (s)"),
+    ("J_before", "J before"), ("J_after", "J after"), ("status", "status"), ("error", "error"),
+)  # fmt: skip
 
 
 def summary_table(rows: list[dict]) -> str:
