@@ -118,3 +118,25 @@ def test_comparison_judges_jitter_against_the_ground_truths_own():
     assert rows["jitter: 2nd difference of vertices"]["better"] is True
     assert rows["Chamfer pred->GT (every 10th frame)"]["better"] is False  # unchanged is not better
     assert rows["camera change: rotation (deg/frame)"]["before"] is None  # NaN is reported as missing
+
+
+def test_from_scratch_makes_a_collection_and_trains_first(tmp_path):
+    """--from-scratch at tiny sizes: procedural + ro_me birds with the flamingo held out, a ResNet-18-GN model with
+    UV 32 x 64 and R = 3 trained for 2 steps per stage, which the demo then adapts (needs the data folder)."""
+    from vmr.data.data_root import resolve_data_root
+    from vmr.demo import DemoConfig, run_demo
+    from vmr.model.io import load_model
+
+    if not (resolve_data_root(None) / "ro_me_animals").is_dir():
+        pytest.skip("the data folder's ro_me birds are not here")
+    s = run_demo(DemoConfig(out=str(tmp_path), from_scratch=True, collection_images=40, train_steps=2, train_batch=4,
+                            frames=6, window=4, stride=2, iterations=1, batch_size=2, chamfer_points=POINTS,
+                            renderer="torch", progress=False))
+    assert s["stage_seconds"]["collection"] > 0 and s["stage_seconds"]["training"] > 0
+    assert s["model"] == str(tmp_path / "training" / "bird.pt")
+    model = load_model(tmp_path / "training" / "bird.pt")
+    assert model.config.uv_size == (32, 64) and model.config.num_bases == 3 and model.config.norm == "group"
+    index = json.loads((tmp_path / "collection" / "index.json").read_text())
+    flamingo = [a for a in index["assets"] if "flamingo" in a]
+    assert flamingo and all(index["assets"][a]["held_out"] for a in flamingo)
+    assert any("procedural/bird@" in a for a in index["assets"])
