@@ -5,4 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
+# OpenMP threads sleep instead of spinning while they wait: on a busy machine spinning waiters
+# slowed torch CPU steps 10-30x (README, Threads); the CLI sets the same for its commands.
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
 .venv/bin/python -m pytest -q -ra "$@"

@@ -165,14 +165,15 @@ def _ddp_worker(rank, world, cfg_dict, out, port, result):
 
 
 def test_gloo_ddp_matches_one_process(tiny_collection, tmp_path):
-    """2 CPU processes (gloo) with the same global batch take the steps of 1 process (GroupNorm model):
-    Adam's first moments (the averaged gradients) and the parameters agree to float32 rounding, far
-    below what one step changes."""
+    """2 CPU processes (gloo) with the same global batch take the step of 1 process (GroupNorm model):
+    after one step Adam's first moment is 0.1 x the gradient, which must be the one-process gradient
+    of the whole batch to float32 rounding. (Parameters are not compared: Adam's first step moves each
+    one by about lr whatever its gradient's size, so float noise on near-zero gradients flips signs.)"""
     import socket
 
     import torch.multiprocessing as mp
 
-    cfg = tiny_config(tiny_collection, stage1_steps=2, stage2_steps=0, flip_prob=0.5)
+    cfg = tiny_config(tiny_collection, stage1_steps=1, stage2_steps=0, flip_prob=0.5)
     T.train(cfg, tmp_path / "one", stages=("stage1",), progress=False)
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -180,16 +181,11 @@ def test_gloo_ddp_matches_one_process(tiny_collection, tmp_path):
     mp.spawn(_ddp_worker, args=(2, cfg.to_dict(), str(tmp_path / "two"), port, None), nprocs=2, join=True)
     one = torch.load(tmp_path / "one" / "stage1.ckpt.pt")
     two = torch.load(tmp_path / "two" / "stage1.ckpt.pt")
-    assert one["step"] == two["step"] == 2
+    assert one["step"] == two["step"] == 1
     m1 = [st["exp_avg"] for st in one["optimizer"]["state"].values()]
     m2 = [st["exp_avg"] for st in two["optimizer"]["state"].values()]
     assert len(m1) == len(m2) > 0
+    assert max(float(a.abs().max()) for a in m1) > 0
     for a, b in zip(m1, m2):
         scale = float(a.abs().max())
         torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4 * scale + 1e-12)
-    init = T.new_stage1_model(cfg, one["start"]).state_dict()
-    moved = max(float((one["model"][k] - init[k]).abs().max()) for k in init if init[k].is_floating_point() and init[k].numel())
-    assert moved > 0
-    for k, a in one["model"].items():
-        if a.is_floating_point() and a.numel():
-            assert float((a - two["model"][k]).abs().max()) < 0.05 * moved, k

@@ -34,6 +34,7 @@ import torch
 from tqdm import tqdm
 
 from vmr.checkpoint import atomic_torch_save, check_config, interrupt_guard, load_checkpoint
+from vmr.errors import Interrupted
 
 from .images import ImageSet, load_images
 from .losses import LossWeights, combine_losses
@@ -448,18 +449,20 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
         if guard.forced:  # a second Ctrl-C may land mid-update: keep the last whole checkpoint
             raise
         path = _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
-        raise TrainingInterrupted(path) from None
+        raise TrainingInterrupted(path, step) from None
     finally:
         guard_cm.__exit__(None, None, None)
         bar.close()
     return model
 
 
-class TrainingInterrupted(Exception):
-    """Ctrl-C during training: the checkpoint at ``path`` was written; ``--resume`` continues it."""
+class TrainingInterrupted(Interrupted):
+    """Ctrl-C during training: the checkpoint at ``path`` was written; ``--resume`` continues it
+    (the command line prints the message and exits 130)."""
 
-    def __init__(self, path: Path):
-        super().__init__(f"interrupted; checkpoint saved to {path}; continue with --resume")
+    def __init__(self, path: Path, step: int | None = None):
+        super().__init__(f"interrupted; checkpoint saved to {path}; run the same command with --resume to continue",
+                         checkpoint=path, step=step)  # fmt: skip
         self.path = path
 
 
