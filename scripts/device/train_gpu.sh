@@ -96,6 +96,11 @@ step_both() {
     return $fail
 }
 
+step_benchstep() {
+    python3 -m vmr_bench.bm_train_step --device cuda --sizes 64,128,256 --batch 16 --backends "${BENCH_BACKENDS:-torch,drjit}" \
+        --repeats 5 --json "$WORK/train_step_cuda.json" 2>&1 | tee "$WORK/train_step_cuda.md"
+}
+
 # One archive of both categories' last model files, summaries and logs, split into parts the tool
 # returns (at most 8 files of 16 MiB, 64 MiB in all): here, cat results.tgz.part* | tar xz
 step_packboth() {
@@ -107,6 +112,7 @@ step_packboth() {
         for f in summary.json log.csv config.json; do [ -f "$d/$f" ] && files+=("train_$c/$f"); done
         [ -f "$WORK/both_train_$c.log" ] && files+=("both_train_$c.log")
     done
+    for f in train_step_cuda.json train_step_cuda.md; do [ -f "$WORK/$f" ] && files+=("$f"); done
     tar czf "$WORK/results.tgz" -C "$WORK" "${files[@]}" && split -b 15M -d "$WORK/results.tgz" "$OUT/results.tgz.part"
     ls -la "$OUT"
 }
