@@ -78,7 +78,7 @@ def test_evaluate_video_command_rows(video, monkeypatch, capsys):
     out = video / "eval"
     argv = ["evaluate-video", "--checkpoint", f"cmr={a}", "--checkpoint", f"acmr={b}", "--video", video / "video",
             "--out", out, "--window", FRAMES, "--stride", FRAMES, "--iterations", 1, "--batch-size", 2,
-            "--chamfer-points", POINTS, "--renderer", "torch", "--quiet"]
+            "--chamfer-points", POINTS, "--quiet"]  # the default renderer: auto
     assert run_vmr(argv, add_evaluate_video_command, monkeypatch) == 0
     printed = capsys.readouterr().out
     result = json.loads((out / "evaluate_video.json").read_text())

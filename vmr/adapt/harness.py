@@ -242,14 +242,17 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
 
     if not models:
         raise ValueError("models: at least one checkpoint is needed")
+    from renderers.auto import resolve
+
     config = config.resolved()
+    renderer = resolve(config.renderer, config.device)  # the untuned rows' silhouettes: "auto" named
     withheld = withheld_positions(truth, config.withhold_masks_every)
     frames = VideoFrames.from_items(items, names)
     rows = []
     for label, model in models:
         t0 = time.time()
         preds = untuned_predictions(model, frames.images, config.device)
-        row = score_predictions(model.cpu(), preds, truth, withheld, config.renderer, float(model.z_offset), False,
+        row = score_predictions(model.cpu(), preds, truth, withheld, renderer, float(model.z_offset), False,
                                 protocol)  # fmt: skip
         rows.append({"row": f"{label}, per frame (no tuning)", "model": label, "tuned": "no",
                      "seconds": time.time() - t0, **row})  # fmt: skip
