@@ -487,6 +487,22 @@ def _resume_state(ctx: Context, stage: str) -> dict | None:
     return state
 
 
+def _run_and_record(ctx: Context, stage: str, model: CategoryModel, state: dict | None, summary: dict) -> CategoryModel:
+    """Train ``stage``, write ``OUT/{stage}.model.pt`` (rank 0) and put its validation and time in ``summary``."""
+    from .io import save_model
+
+    t0 = time.time()
+    model = run_stage(ctx, stage, model, state)
+    seconds = time.time() - t0
+    if ctx.rank == 0:
+        steps = getattr(ctx.cfg, f"{stage}_steps")
+        save_model(ctx.out / f"{stage}.model.pt", model,
+                   {"stage": stage, "steps": steps, "image_size": ctx.train.size, "data": ctx.cfg.data})  # fmt: skip
+    objective = Objective(ctx.cfg.objective, model, ctx.train.size, ctx.device)
+    summary["stages"][stage] = {**evaluate_images(model, objective, ctx.val, ctx.device), "seconds": seconds}
+    return model
+
+
 def distributed_setup(device: str) -> tuple[int, int, torch.device]:
     """(rank, world size, device) of this process; under ``torchrun`` (WORLD_SIZE > 1) the process
     group is initialised (NCCL on CUDA, gloo on the CPU) and each rank takes GPU LOCAL_RANK."""
@@ -514,8 +530,6 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
     Under ``torchrun`` each rank takes an equal share of every global batch and rank 0 writes.
     ``callback(stage, step, logged)`` runs after every optimiser step (progress hooks, tests).
     """
-    from .io import save_model
-
     rank, world, device = distributed_setup(cfg.device)
     if cfg.batch_size % world:
         raise ValueError(f"TrainConfig.batch_size={cfg.batch_size} is not divisible by the {world} processes")
@@ -551,15 +565,7 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
                 model = build_model(st["model_description"], st["model"])
             else:
                 model = new_stage1_model(cfg, start)
-            t_stage = time.time()
-            model = run_stage(ctx, "stage1", model, st)
-            stage_seconds = time.time() - t_stage
-            if rank == 0:
-                save_model(out / "stage1.model.pt", model, {"stage": "stage1", "steps": cfg.stage1_steps,
-                                                            "image_size": train_set.size, "data": cfg.data})
-            summary["stages"]["stage1"] = evaluate_images(model, Objective(cfg.objective, model, train_set.size,
-                                                                           device), val_set, device)  # fmt: skip
-            summary["stages"]["stage1"]["seconds"] = stage_seconds
+            model = _run_and_record(ctx, "stage1", model, st, summary)
         if "stage2" in stages:
             st = states["stage2"]
             if st is not None:
@@ -572,15 +578,7 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
                 shapes = reconstruct_all(model.to(device), train_set, device)
                 bases = kmeans_bases(shapes, cfg.num_bases, _seed(cfg.seed, 4))
                 model = new_stage2_model(cfg, model.cpu(), bases)
-            t_stage = time.time()
-            model = run_stage(ctx, "stage2", model, st)
-            stage_seconds = time.time() - t_stage
-            if rank == 0:
-                save_model(out / "stage2.model.pt", model, {"stage": "stage2", "steps": cfg.stage2_steps,
-                                                            "image_size": train_set.size, "data": cfg.data})
-            summary["stages"]["stage2"] = evaluate_images(model, Objective(cfg.objective, model, train_set.size,
-                                                                           device), val_set, device)  # fmt: skip
-            summary["stages"]["stage2"]["seconds"] = stage_seconds
+            model = _run_and_record(ctx, "stage2", model, st, summary)
     finally:
         ctx.logger.close()
     summary["seconds"] = time.time() - t0
