@@ -49,7 +49,7 @@ class Rule:
 
 
 # The shared vmr infrastructure a model-side package may use besides the public renderers API.
-SHARED = ("vmr.data", "vmr.checkpoint", "vmr.meshreg", "vmr.io", "vmr.errors")
+SHARED = ("vmr.data", "vmr.checkpoint", "vmr.meshreg", "vmr.io", "vmr.errors", "vmr.runtime")
 # Model-side packages -> the other model-side packages each may build on (one line per package).
 CLIENTS = {
     "vmr.model": ("vmr.eval",),

@@ -193,7 +193,7 @@ def adapt_video(job: VideoJob, settings: ManySettings, out: Path) -> dict:
 def run_video(job: VideoJob, settings: ManySettings, out_root: str) -> dict:
     """The worker's task: :func:`adapt_video` into ``out_root/<name>`` with ``settings.threads`` torch
     threads; a video's failure becomes its "failed" row (never raised: the other videos go on)."""
-    from vmr.cli import configure_threads
+    from vmr.runtime import configure_threads
 
     configure_threads(settings.threads)
     t0 = time.time()
@@ -373,8 +373,8 @@ def write_summary(rows: list[dict], out: Path) -> dict:
 
 def settings_from_args(args, workers: int) -> ManySettings:
     """The :class:`ManySettings` of parsed arguments (the model loaded once, to fail early and read S)."""
-    from vmr.cli import usable_cores
     from vmr.model.predict import DEFAULT_IMAGE_SIZE, load_predictor_model, resolve_model_path
+    from vmr.runtime import usable_cores
 
     from .cli import config_from_args
 
@@ -390,7 +390,7 @@ def settings_from_args(args, workers: int) -> ManySettings:
 
 def add_adapt_many_command(sub) -> argparse.ArgumentParser:
     """Register ``adapt-many`` on the ``vmr`` command's subparsers."""
-    from vmr.cli import positive_int
+    from vmr.runtime import positive_int
 
     from .cli import add_adapt_options
 
