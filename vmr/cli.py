@@ -248,8 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_predict_command(sub)
     add_evaluate_command(sub)
     from .adapt.cli import add_adapt_command
+    from .adapt.many import add_adapt_many_command
 
     add_adapt_command(sub)
+    add_adapt_many_command(sub)
     return p
 
 
