@@ -3,7 +3,7 @@
 Usage (``vmr`` finds :func:`add_bench_command` through the entry point ``bench`` of the group
 ``vmr.commands`` in pyproject.toml, without importing this package; ``python -m vmr_bench`` works too)::
 
-    vmr bench                         # full suite, every available backend, results/<device>/
+    vmr bench                         # full suite, every available backend, ./bench_results/<device>/
     vmr bench --quick                 # small subset, under two minutes
     vmr bench --backends torch,warp --cases sphere1280-b8-128,faces --repeats 7
     vmr bench --device cuda
@@ -28,10 +28,21 @@ from . import bm_raster as BM
 from . import cases as C
 from . import report as R
 
-# Default output: benchmarks/results/ of the source checkout this package sits in (the results
-# committed with the code), else of the current folder.
-_SOURCE_ROOT = Path(__file__).resolve().parents[1]
-RESULTS_DIR = (_SOURCE_ROOT if (_SOURCE_ROOT / "pyproject.toml").is_file() else Path.cwd()) / "benchmarks" / "results"
+# Default output: bench_results/ under the current folder (never inside an installed package);
+# the results committed with the code live in benchmarks/results/ (pass --out there to refresh them).
+RESULTS_DIR = Path("bench_results")
+
+# What `vmr bench --help` shows (plain text: the module docstring is for readers of the code).
+HELP = """Time every available rasterizer backend against each other and the dense baseline.
+
+examples:
+  vmr bench                         full suite, every available backend
+  vmr bench --quick                 small subset, under two minutes
+  vmr bench --backends torch,warp --cases sphere1280-b8-128,faces --repeats 7
+  vmr bench --device cuda
+
+Writes bench.json (every number, the machine), table.md (the table, the targets) and PNG plots
+into --out (default ./bench_results/<device>/) and prints the table and the targets' PASS/FAIL lines."""
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,7 +66,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads before running")
     p.add_argument("--no-check", action="store_true", help="skip the comparison with the torch backend")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
-    p.add_argument("--out", default=None, help="output folder (default benchmarks/results/<device>[-quick]/)")
+    p.add_argument("--out", default=None, help="output folder (default ./bench_results/<device>[-quick]/)")
     p.add_argument("--list", action="store_true", help="list the cases and exit")
     p.add_argument("--plots-from", default=None, metavar="BENCH_JSON",
                    help="only write the plots of an earlier run's bench.json (e.g. one made without matplotlib) into --out")
@@ -63,7 +74,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_bench_command(subparsers) -> argparse.ArgumentParser:
     """Add ``bench`` to an argparse subparsers object; the parsed namespace's ``func(args)`` runs it."""
-    p = subparsers.add_parser("bench", help="benchmark the rasterizer backends", description=__doc__,
+    p = subparsers.add_parser("bench", help="benchmark the rasterizer backends", description=HELP,
                               formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     _add_arguments(p)
     p.set_defaults(func=run)
@@ -176,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="vmr bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="vmr bench", description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     _add_arguments(p)
     return run(p.parse_args(argv))
 
