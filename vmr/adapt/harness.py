@@ -271,7 +271,7 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
     return {"rows": rows, "config": config.to_dict(), "withheld": withheld}
 
 
-def _cell(v, fmt="{:.3f}") -> str:
+def _cell(v, fmt="{:.4g}") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
 
