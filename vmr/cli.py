@@ -248,10 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_predict_command(sub)
     add_evaluate_command(sub)
     from .adapt.cli import add_adapt_command
+    from .adapt.harness import add_evaluate_video_command
     from .adapt.many import add_adapt_many_command
+    from .demo import add_demo_command
 
     add_adapt_command(sub)
     add_adapt_many_command(sub)
+    add_evaluate_video_command(sub)
+    add_demo_command(sub)
     return p
 
 
