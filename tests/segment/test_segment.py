@@ -50,8 +50,8 @@ def test_training_beats_untrained_and_all_foreground(collection, trained):
     torch.manual_seed(0)
     untrained = evaluate_segmenter(NetSegmenter(SegNet(), size=32), collection)
     everything = evaluate_segmenter(lambda im: np.ones(im.shape[:2], bool), collection)
-    assert summary["val_iou"] > untrained + 0.05
-    assert summary["val_iou"] > everything + 0.05
+    assert summary["val_iou"] > untrained + 0.2
+    assert summary["val_iou"] > everything + 0.2
     # the reported number is the loaded segmenter's number on the same split
     assert evaluate_segmenter(load_segmenter(out), collection) == pytest.approx(summary["val_iou"])
 
@@ -67,6 +67,7 @@ def test_masks_have_the_frame_size_and_reload_identically(trained):
     assert all(m.dtype == bool for m in masks)
     again = masks_from_segmenter(frames, load_segmenter(out))
     assert all(np.array_equal(a, b) for a, b in zip(masks, again, strict=True))
+    assert load_segmenter(out, size=64).size == 64
     ckpt = torch.load(out, weights_only=True)
     assert ckpt["step"] == STEPS and ckpt["size"] == 32
 

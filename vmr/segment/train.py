@@ -213,8 +213,9 @@ def train_segmenter(collection_dirs, out, steps: int = 500, batch: int = 16, lr:
             "val_iou": val_iou}  # fmt: skip
 
 
-def load_segmenter(path, device="cpu", threshold: float = 0.0) -> NetSegmenter:
-    """The :class:`NetSegmenter` saved by :func:`train_segmenter` at ``path`` (runs at the training size).
+def load_segmenter(path, device="cpu", threshold: float = 0.0, size: int | None = None) -> NetSegmenter:
+    """The :class:`NetSegmenter` saved by :func:`train_segmenter` at ``path``; it runs at ``size`` px on the
+    frame's longer side (default: the training size).
 
     Raises FileNotFoundError / vmr.errors.CheckpointError (unreadable) / ValueError (not a segmenter checkpoint).
     """
@@ -228,4 +229,4 @@ def load_segmenter(path, device="cpu", threshold: float = 0.0) -> NetSegmenter:
         raise ValueError(f"{path}: segmenter checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
     net = SegNet(SegNetConfig(**ckpt["net"]))
     net.load_state_dict(ckpt["state_dict"])
-    return NetSegmenter(net, size=int(ckpt["size"]), device=device, threshold=threshold)
+    return NetSegmenter(net, size=int(ckpt["size"]) if size is None else size, device=device, threshold=threshold)
