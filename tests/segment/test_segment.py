@@ -154,3 +154,14 @@ def test_cli(collection, tmp_path, capsys):
     args = parser.parse_args(["train-segmenter", "--data", ",", "--out", str(tmp_path / "d.pt")])
     with pytest.raises(ValueError, match="--data"):
         args.func(args)
+
+
+def test_checkpoint_every_n_steps_and_at_the_end(collection, tmp_path, monkeypatch):
+    import vmr.checkpoint
+
+    saved = []
+    real = vmr.checkpoint.atomic_torch_save
+    monkeypatch.setattr(vmr.checkpoint, "atomic_torch_save", lambda obj, path: saved.append(obj["step"]) or real(obj, path))
+    train_segmenter(collection, tmp_path / "p.pt", steps=5, batch=2, size=32, save_every=2, progress=False)
+    assert saved == [2, 4, 5]
+    assert torch.load(tmp_path / "p.pt", weights_only=True)["val_iou"] is not None
