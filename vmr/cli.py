@@ -251,11 +251,13 @@ def build_parser() -> argparse.ArgumentParser:
     from .adapt.harness import add_evaluate_video_command
     from .adapt.many import add_adapt_many_command
     from .demo import add_demo_command
+    from .segment import add_train_segmenter_command
 
     add_adapt_command(sub)
     add_adapt_many_command(sub)
     add_evaluate_video_command(sub)
     add_demo_command(sub)
+    add_train_segmenter_command(sub)
     return p
 
 

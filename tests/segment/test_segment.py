@@ -165,3 +165,21 @@ def test_checkpoint_every_n_steps_and_at_the_end(collection, tmp_path, monkeypat
     train_segmenter(collection, tmp_path / "p.pt", steps=5, batch=2, size=32, save_every=2, progress=False)
     assert saved == [2, 4, 5]
     assert torch.load(tmp_path / "p.pt", weights_only=True)["val_iou"] is not None
+
+
+def test_adapt_without_masks_uses_the_segmenter(collection, trained, tmp_path):
+    """`vmr adapt --segmenter FILE` on a frame folder without masks: the segmenter writes one mask per
+    frame, named like the frames, and no ground-truth masks are claimed for scoring."""
+    import shutil
+
+    from vmr.adapt.cli import open_video
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, src in enumerate(sorted((collection / "samples").glob("*.rgb.png"))[:3]):
+        shutil.copy(src, frames / f"{i:05d}.png")
+    with pytest.raises(ValueError, match="--segmenter"):
+        open_video(frames, None, 32)
+    items, names, gt = open_video(frames, None, 32, segmenter=trained[0], mask_dir=tmp_path / "masks")
+    assert names == ["00000", "00001", "00002"] and gt is None and len(items) == 3
+    assert sorted(p.name for p in (tmp_path / "masks").glob("*.png")) == ["00000.png", "00001.png", "00002.png"]

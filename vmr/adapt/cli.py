@@ -34,6 +34,8 @@ def add_adapt_command(sub) -> argparse.ArgumentParser:
     sp.add_argument("--video", required=True, help="video file, frame folder (DAVIS layout included) or rendered video")
     sp.add_argument("--masks", default=None,
                     help="folder of mask PNGs, one per frame (needed for real videos; DAVIS frames find theirs)")
+    sp.add_argument("--segmenter", default=None,
+                    help="segmenter checkpoint (vmr train-segmenter) that makes the masks when --masks is not given")
     sp.add_argument("--out", required=True, help="output folder (checkpoint and outputs)")
     sp.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished window")
     add_adapt_options(sp)
@@ -97,8 +99,12 @@ def davis_annotations(frames: Path) -> Path | None:
     return masks if masks.is_dir() else None
 
 
-def open_video(video, masks, size: int):
-    """(items, names, full-frame masks or None) of ``--video`` / ``--masks`` (module docstring)."""
+def open_video(video, masks, size: int, segmenter=None, mask_dir=None):
+    """(items, names, full-frame masks or None) of ``--video`` / ``--masks`` (module docstring).
+
+    Without masks (and no DAVIS annotations), ``segmenter`` (a ``vmr train-segmenter`` checkpoint)
+    writes them into ``mask_dir``; those masks are predictions, so no ground-truth masks are returned.
+    """
     from vmr.data import RealVideo, RenderedVideo
     from vmr.data.imageio import list_images
 
@@ -116,8 +122,15 @@ def open_video(video, masks, size: int):
         return reader, None, None
     if masks is None:
         masks = davis_annotations(video)
+    predicted = False
     if masks is None:
-        raise ValueError("--masks: a real video needs a folder of per-frame masks (no segmenter is available yet)")
+        if segmenter is None:
+            raise ValueError("--masks: a real video needs a folder of per-frame masks, or --segmenter FILE "
+                             "(vmr train-segmenter)")  # fmt: skip
+        from vmr.segment import load_segmenter, write_segmenter_masks
+
+        masks = write_segmenter_masks(video, load_segmenter(segmenter), mask_dir)
+        predicted = True
     if not Path(masks).is_dir():
         raise FileNotFoundError(f"--masks {masks}: no such folder")
     reader = RealVideo(video, masks, size=size)
@@ -127,7 +140,7 @@ def open_video(video, masks, size: int):
     else:
         stems = sorted(p.stem for p in Path(masks).glob("*.png"))
         names = [stems[i] for i in reader.frame_indices]
-    gt = [reader.full_frame(i)[1] for i in range(len(reader))]
+    gt = None if predicted else [reader.full_frame(i)[1] for i in range(len(reader))]
     return reader, names, gt
 
 
@@ -144,7 +157,7 @@ def cmd_adapt(args) -> int:
         raise ValueError(f"--image-size {args.image_size}: expected >= 32")
     model = load_predictor_model(path, "cpu")
     size = int(args.image_size or (getattr(model, "meta", {}) or {}).get("image_size") or DEFAULT_IMAGE_SIZE)
-    items, names, gt = open_video(args.video, args.masks, size)
+    items, names, gt = open_video(args.video, args.masks, size, args.segmenter, Path(args.out) / "segmenter_masks")
     out = Path(args.out)
     if out.exists() and (out / "adapt.ckpt.pt").exists() and not args.resume:
         raise FileExistsError(f"--out {out} holds an adaptation checkpoint: pass --resume to continue it, or "
