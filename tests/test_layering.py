@@ -53,8 +53,9 @@ SHARED = ("vmr.data", "vmr.checkpoint", "vmr.meshreg", "vmr.io", "vmr.errors", "
 # Model-side packages -> the other model-side packages each may build on (one line per package).
 CLIENTS = {
     "vmr.model": ("vmr.eval",),
-    "vmr.adapt": ("vmr.model", "vmr.eval"),
+    "vmr.adapt": ("vmr.model", "vmr.eval", "vmr.segment"),
     "vmr.eval": (),
+    "vmr.segment": (),
 }
 
 RULES = [
