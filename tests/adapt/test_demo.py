@@ -123,12 +123,14 @@ def test_comparison_judges_jitter_against_the_ground_truths_own():
 def test_from_scratch_makes_a_collection_and_trains_first(tmp_path):
     """--from-scratch at tiny sizes: procedural + ro_me birds with the flamingo held out, a ResNet-18-GN model with
     UV 32 x 64 and R = 3 trained for 2 steps per stage, which the demo then adapts (needs the data folder)."""
-    from vmr.data.data_root import resolve_data_root
+    from vmr.data.data_root import DATA_ENV, data_root_candidate
     from vmr.demo import DemoConfig, run_demo
     from vmr.model.io import load_model
 
-    if not (resolve_data_root(None) / "ro_me_animals").is_dir():
-        pytest.skip("the data folder's ro_me birds are not here")
+    root, origin = data_root_candidate()  # resolve_data_root raises when the folder is missing; skip instead
+    if not (root / "ro_me_animals").is_dir():
+        pytest.skip(f"needs ro_me_animals in the data root {root} (from {origin}): set {DATA_ENV} to a data folder "
+                    "that has it (see ../shared/data/README.md)")
     s = run_demo(DemoConfig(out=str(tmp_path), from_scratch=True, collection_images=40, train_steps=2, train_batch=4,
                             frames=6, window=4, stride=2, iterations=1, batch_size=2, chamfer_points=POINTS,
                             renderer="torch", progress=False))
