@@ -58,6 +58,18 @@ class KeypointMapSettings:
                 raise ValueError(f"KeypointMapSettings.{name}={v!r}: expected an int >= 1")
 
 
+def surface_points(verts: torch.Tensor, faces: torch.Tensor, face: torch.Tensor, barycentric: torch.Tensor) -> torch.Tensor:
+    """Points given by a face and barycentrics on every mesh: verts (B, V, 3), faces (F, 3), face (K,),
+    barycentric (K, 3) -> (B, K, 3), unchecked (callers validate).
+
+    Concretely, out[b, k] = sum_c barycentric[k, c] verts[b, faces[face[k], c]]; a face of -1 reads face 0,
+    so its barycentrics must be 0 to give 0 there. Differentiable w.r.t. ``verts``.
+    """
+    corners = faces[face.to(faces.device).clamp(min=0)].long().to(verts.device)  # (K, 3)
+    pts = verts.index_select(1, corners.reshape(-1)).reshape(verts.shape[0], len(face), 3, 3)
+    return torch.einsum("kc,bkcx->bkx", barycentric.to(verts.device, verts.dtype), pts)
+
+
 class KeypointMap:
     """Accumulates the heat of K keypoints over F faces x T texels, then picks each peak.
 
@@ -206,11 +218,7 @@ class KeypointMap:
         checks.check_tensor(faces, "faces")
         checks.check_shape(faces, "faces", (self.num_faces, 3))
         checks.check_index(faces, "faces", verts.shape[1], "V")
-        face = self.face.to(faces.device)
-        corners = faces[face.clamp(min=0)].long().to(verts.device)  # (K, 3)
-        pts = verts.index_select(1, corners.reshape(-1)).reshape(verts.shape[0], self.num_keypoints, 3, 3)
-        bary = self.barycentric.to(verts.device, verts.dtype)
-        return torch.einsum("kc,bkcx->bkx", bary, pts)
+        return surface_points(verts, faces, self.face, self.barycentric)
 
     # ------------------------------------------------------------------ checkpoint
 

@@ -24,6 +24,7 @@ from torch import nn
 
 from renderers.cameras import WeakPerspectiveCamera
 
+from .keypoint_map import surface_points
 from .network import ModelConfig, Prediction, ReconstructionNet, compose_shape
 from .template import Symmetry, Template, expand_symmetric, half_of
 from .uv import flow_to_texture, sample_uv_image, texel_uv_table
@@ -146,9 +147,7 @@ class CategoryModel(nn.Module):
         """
         if self.keypoint_faces.numel():
             defined = self.keypoint_faces >= 0
-            corners = self.faces[self.keypoint_faces.clamp(min=0)]  # (K, 3)
-            pts = verts.index_select(1, corners.reshape(-1)).reshape(verts.shape[0], -1, 3, 3)
-            out = (pts * self.keypoint_barycentrics.to(verts.dtype)[None, :, :, None]).sum(2)
+            out = surface_points(verts, self.faces, self.keypoint_faces, self.keypoint_barycentrics)
         else:
             defined = self.keypoint_vertices >= 0
             out = verts.index_select(1, self.keypoint_vertices.clamp(min=0))

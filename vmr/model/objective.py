@@ -147,7 +147,7 @@ class Objective:
         b = rec.verts.shape[0]
         f, t = model.table.shape[:2]
         bary = renderers.textures.texel_barycentrics(model.texels_per_side, rec.verts.dtype, rec.verts.device)
-        corners = rec.verts.index_select(1, faces.reshape(-1)).reshape(b, f, 3, 3)
+        corners = renderers.face_vertices(rec.verts, faces)  # (B, F, 3, 3)
         points = torch.einsum("tc,bfcx->bftx", bary, corners).reshape(b, f * t, 3)
         ndc = rec.camera.transform(points)[..., :2]
         pix = renderers.sampling.ndc_to_pixel(ndc, self.image_size).round().long()

@@ -328,15 +328,12 @@ class Logger:
     def log(self, stage: str, step: int, values: dict) -> None:
         if not self.enabled:
             return
-        row = {"stage": stage, "step": step, **{k: f"{v:.6g}" for k, v in values.items()}}
         new = not self.path.exists()
         with open(self.path, "a", newline="") as fh:
             w = csv.writer(fh)
             if new:
                 w.writerow(["stage", "step", "key", "value"])
-            for k, v in row.items():
-                if k not in ("stage", "step"):
-                    w.writerow([stage, step, k, v])
+            w.writerows([stage, step, k, f"{v:.6g}"] for k, v in values.items())
         if self.tb is not None:
             for k, v in values.items():
                 self.tb.add_scalar(f"{stage}/{k}", v, step)
@@ -372,17 +369,13 @@ def _checkpoint(ctx: Context, stage: str, step: int, model: CategoryModel, optim
     return path
 
 
-def _optimizer(cfg: TrainConfig, model: CategoryModel):
-    return torch.optim.Adam([p for p in model.parameters()], lr=cfg.lr)
-
-
 def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | None = None) -> CategoryModel:
     """Train ``model`` through the phases of ``stage``; resumes from ``resume`` (a checkpoint dict)."""
 
     cfg, device = ctx.cfg, ctx.device
     model.to(device)
     objective = Objective(cfg.objective, model, ctx.train.size, device)
-    optimizer = _optimizer(cfg, model)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     step = 0
     if resume is not None:
         optimizer.load_state_dict(resume["optimizer"])
@@ -395,64 +388,62 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
               f"device {device}, batch {cfg.batch_size}")  # fmt: skip
     bar = tqdm(total=total, initial=step, desc=stage, disable=not ctx.progress or ctx.rank != 0, dynamic_ncols=True)
     last_map_epoch = None if resume is None else resume.get("keypoint_map_epoch")
-    guard_cm = interrupt_guard()
-    guard = guard_cm.__enter__()
-    try:
-        for phase in phases:
-            if step >= phase.end:
-                continue
-            model.net.set_stage(phase.flags)
-            net = model
-            if ctx.world > 1:  # parameters frozen in this phase are left out of DDP's buckets
-                ids = [device.index] if device.type == "cuda" else None
-                net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
-            model.train()
-            while step < phase.end:
-                guard.check()  # a Ctrl-C is honoured here, between whole steps
-                epoch = plan.epoch_of(step)
-                if phase.keypoints == "map" and last_map_epoch != epoch:
-                    update_keypoint_map(model, objective, ctx.train, device, cfg.keypoint_map_images,
-                                        seed=_seed(cfg.seed, 3, epoch))  # fmt: skip
-                    last_map_epoch = epoch
-                idx, flip = plan.indices(step)
-                if ctx.world > 1:
-                    share = cfg.batch_size // ctx.world
-                    idx, flip = idx[ctx.rank * share:(ctx.rank + 1) * share], flip[ctx.rank * share:(ctx.rank + 1) * share]
-                batch = ctx.train.batch(idx, flip, device)
-                target = None
-                if phase.weights.camera > 0:
-                    target = camera_targets(ctx.start["cameras"].to(device), batch["index"], batch["flip"])
-                rec = net(batch["image"])
-                terms, extras = objective.terms(model, rec, batch, phase.weights, target)
-                loss, logged = combine_losses(terms, phase.weights)
-                if not math.isfinite(logged["total"]):
-                    raise FloatingPointError(f"{stage} step {step}: loss is {logged['total']} ({logged})")
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                step += 1
-                bar.update(1)
-                bar.set_postfix({k: f"{v:.3g}" for k, v in logged.items()}, refresh=False)
-                if ctx.callback is not None:
-                    ctx.callback(stage, step, logged)
-                if ctx.logger is not None and (step % 10 == 0 or step == phase.end):
-                    ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0})
-                if step % cfg.val_every == 0 or step == total:
-                    metrics = evaluate_images(model, objective, ctx.val, device, limit=cfg.val_images)
-                    if ctx.logger is not None:
-                        ctx.logger.log(stage, step, {f"val_{k}": v for k, v in metrics.items()})
-                    if ctx.rank == 0 and ctx.progress:
-                        tqdm.write(f"{stage} step {step}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
-                if step % cfg.save_every == 0 or step == phase.end:
-                    _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
-    except KeyboardInterrupt:
-        if guard.forced:  # a second Ctrl-C may land mid-update: keep the last whole checkpoint
-            raise
-        path = _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
-        raise TrainingInterrupted(path, step) from None
-    finally:
-        guard_cm.__exit__(None, None, None)
-        bar.close()
+    with interrupt_guard() as guard:
+        try:
+            for phase in phases:
+                if step >= phase.end:
+                    continue
+                model.net.set_stage(phase.flags)
+                net = model
+                if ctx.world > 1:  # parameters frozen in this phase are left out of DDP's buckets
+                    ids = [device.index] if device.type == "cuda" else None
+                    net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
+                model.train()
+                while step < phase.end:
+                    guard.check()  # a Ctrl-C is honoured here, between whole steps
+                    epoch = plan.epoch_of(step)
+                    if phase.keypoints == "map" and last_map_epoch != epoch:
+                        update_keypoint_map(model, objective, ctx.train, device, cfg.keypoint_map_images,
+                                            seed=_seed(cfg.seed, 3, epoch))  # fmt: skip
+                        last_map_epoch = epoch
+                    idx, flip = plan.indices(step)
+                    if ctx.world > 1:
+                        share = cfg.batch_size // ctx.world
+                        idx, flip = idx[ctx.rank * share:(ctx.rank + 1) * share], flip[ctx.rank * share:(ctx.rank + 1) * share]
+                    batch = ctx.train.batch(idx, flip, device)
+                    target = None
+                    if phase.weights.camera > 0:
+                        target = camera_targets(ctx.start["cameras"].to(device), batch["index"], batch["flip"])
+                    rec = net(batch["image"])
+                    terms, extras = objective.terms(model, rec, batch, phase.weights, target)
+                    loss, logged = combine_losses(terms, phase.weights)
+                    if not math.isfinite(logged["total"]):
+                        raise FloatingPointError(f"{stage} step {step}: loss is {logged['total']} ({logged})")
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    step += 1
+                    bar.update(1)
+                    bar.set_postfix({k: f"{v:.3g}" for k, v in logged.items()}, refresh=False)
+                    if ctx.callback is not None:
+                        ctx.callback(stage, step, logged)
+                    if ctx.logger is not None and (step % 10 == 0 or step == phase.end):
+                        ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0})
+                    if step % cfg.val_every == 0 or step == total:
+                        metrics = evaluate_images(model, objective, ctx.val, device, limit=cfg.val_images)
+                        if ctx.logger is not None:
+                            ctx.logger.log(stage, step, {f"val_{k}": v for k, v in metrics.items()})
+                        if ctx.rank == 0 and ctx.progress:
+                            tqdm.write(f"{stage} step {step}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
+                    if step % cfg.save_every == 0 or step == phase.end:
+                        _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
+        except KeyboardInterrupt:
+            if guard.forced:  # a second Ctrl-C may land mid-update: keep the last whole checkpoint
+                raise
+            path = _checkpoint(ctx, stage, step, model, optimizer, {"keypoint_map_epoch": last_map_epoch})
+            raise TrainingInterrupted(path, step) from None
+        finally:
+            bar.close()
     return model
 
 
