@@ -106,3 +106,37 @@ def test_bad_exclusions_are_refused(tmp_path):
         make_background_source("davis:exclude=only", tmp_path)
     with pytest.raises(ValueError, match="exclude=SEQ"):
         make_background_source("davis:only=x", tmp_path)
+
+
+@pytest.mark.parametrize("kind", ["clutter", "synthetic"])
+def test_procedural_backgrounds_are_seeded_textured_and_in_range(kind):
+    src = make_background_source(kind)
+    a = src.sample(np.random.default_rng(3), 64)
+    b = src.sample(np.random.default_rng(3), 64)
+    c = src.sample(np.random.default_rng(4), 64)
+    assert a.shape == (64, 64, 3) and a.dtype == np.float32
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert 0.0 <= a.min() and a.max() <= 1.0
+
+
+def test_clutter_has_texture_that_a_gradient_lacks():
+    import cv2
+
+    from vmr.data.backgrounds import Clutter, Solid
+
+    def roughness(img):  # mean |second difference| along x after a blur that removes pixel noise: ~0 for a gradient
+        return float(np.abs(np.diff(cv2.GaussianBlur(img, (0, 0), 2.0), n=2, axis=1)).mean())
+
+    rng = np.random.default_rng(0)
+    clutter = np.mean([roughness(Clutter().sample(rng, 96)) for _ in range(8)])
+    solid = np.mean([roughness(Solid().sample(rng, 96)) for _ in range(8)])
+    assert clutter > 2 * solid
+
+
+def test_clutter_settings_are_checked():
+    from vmr.data.backgrounds import Clutter
+
+    with pytest.raises(ValueError, match="octaves"):
+        Clutter(octaves=0)
+    with pytest.raises(ValueError, match="shapes"):
+        Clutter(shapes=(5, 2))

@@ -12,9 +12,12 @@ Sources (all return float32 RGB in [0, 1] of the asked size, drawn with a caller
   the dilated mask, then a random square region of it.
 - :class:`ImageFolder`: user-supplied images (jpg/png), random square regions.
 - :class:`Solid`: a random smooth gradient (no data needed; the fallback in tests).
+- :class:`Clutter`: procedural clutter (multi-scale colour noise under random shapes and strokes),
+  no data needed: textured backgrounds for models that will be scored on real video whose frames
+  must not appear in training.
 
 :func:`make_background_source` builds one from a short spec string
-("davis", "davis-inpaint", "mixed", "solid", or a folder path).
+("davis", "davis-inpaint", "mixed", "solid", "clutter", "synthetic", or a folder path).
 
 DAVIS frames that show an animal outside the mask are left out (:data:`UNANNOTATED_FROM`).
 """
@@ -96,6 +99,54 @@ class Solid(BackgroundSource):
         grad = a[:, None] if rng.random() < 0.5 else a[None, :]
         img = c0 + (c1 - c0) * np.broadcast_to(grad, (size, size))[..., None]
         img = img + rng.normal(0, 0.01, img.shape)
+        return np.clip(img, 0, 1).astype(np.float32)
+
+
+class Clutter(BackgroundSource):
+    """Procedural clutter: a multi-scale colour-noise field under random ellipses, boxes and strokes.
+
+    Concretely, the field is the sum of ``octaves`` bicubically upsampled uniform-noise grids
+    (cells of side/2**(o+1), amplitude 0.5**o), its three channels mixed by a random 3x3 colour
+    matrix around a random mean colour; then ``shapes`` filled shapes and strokes of random
+    colours and sizes (2-40 % of the side) are drawn on it, and a Gaussian blur of sigma in
+    [0, 1.5] px softens it, and a random saturation in [0.3, 1] tones it down. Values are clipped to [0, 1]. Every draw comes from ``rng``.
+    """
+
+    name = "clutter"
+
+    def __init__(self, octaves: int = 4, shapes: tuple[int, int] = (4, 24)):
+        if int(octaves) < 1:
+            raise ValueError(f"octaves={octaves!r}: expected >= 1")
+        if not (0 <= shapes[0] <= shapes[1]):
+            raise ValueError(f"shapes={shapes!r}: expected (low, high) with 0 <= low <= high")
+        self.octaves, self.shapes = int(octaves), (int(shapes[0]), int(shapes[1]))
+
+    def sample(self, rng, size):
+        field = np.zeros((size, size, 3), np.float32)
+        for o in range(self.octaves):
+            cells = max(2, min(size, 2 ** (o + 1)))
+            grid = rng.uniform(-1, 1, (cells, cells, 3)).astype(np.float32)
+            field += 0.5**o * cv2.resize(grid, (size, size), interpolation=cv2.INTER_CUBIC)
+        mix = rng.normal(0, 0.25, (3, 3)).astype(np.float32) + np.eye(3, dtype=np.float32) * rng.uniform(0, 0.2)
+        img = rng.uniform(0.2, 0.8, 3).astype(np.float32) + field @ mix.T
+        img = np.ascontiguousarray(np.clip(img, 0, 1))
+        for _ in range(int(rng.integers(self.shapes[0], self.shapes[1] + 1))):
+            colour = tuple(float(c) for c in rng.uniform(0, 1, 3))
+            cx, cy = (int(v) for v in rng.integers(0, size, 2))
+            a, b = (max(1, int(size * rng.uniform(0.02, 0.4))) for _ in range(2))
+            kind = rng.integers(3)
+            if kind == 0:
+                cv2.ellipse(img, (cx, cy), (a, b), float(rng.uniform(0, 180)), 0, 360, colour, -1, cv2.LINE_AA)
+            elif kind == 1:
+                cv2.rectangle(img, (cx - a, cy - b), (cx + a, cy + b), colour, -1, cv2.LINE_AA)
+            else:
+                x2, y2 = (int(v) for v in rng.integers(0, size, 2))
+                cv2.line(img, (cx, cy), (x2, y2), colour, max(1, int(size * rng.uniform(0.005, 0.04))), cv2.LINE_AA)
+        sigma = float(rng.uniform(0, 1.5))
+        if sigma > 0.3:
+            img = cv2.GaussianBlur(img, (0, 0), sigma)
+        grey = img.mean(axis=2, keepdims=True)
+        img = grey + rng.uniform(0.3, 1.0) * (img - grey)  # photographs are rarely fully saturated
         return np.clip(img, 0, 1).astype(np.float32)
 
 
@@ -247,7 +298,7 @@ class Mixed(BackgroundSource):
         return self.sources[int(rng.choice(len(self.sources), p=self.probs))].sample(rng, size)
 
 
-BACKGROUND_KINDS = ("davis", "davis-inpaint", "mixed", "solid")
+BACKGROUND_KINDS = ("davis", "davis-inpaint", "mixed", "solid", "clutter", "synthetic")
 
 
 def _kept_sequences(spec: str, data_root) -> list[str]:
@@ -268,7 +319,8 @@ def _kept_sequences(spec: str, data_root) -> list[str]:
 
 
 def make_background_source(spec: str = "mixed", data_root=None) -> BackgroundSource:
-    """'davis' | 'davis-inpaint' | 'mixed' (davis 70 %, inpainted 30 %) | 'solid' | a folder/file of images.
+    """'davis' | 'davis-inpaint' | 'mixed' (davis 70 %, inpainted 30 %) | 'solid' | 'clutter' |
+    'synthetic' (clutter 70 %, solid 30 %; no data needed) | a folder/file of images.
 
     A DAVIS kind may name sequences to leave out, ``KIND:exclude=SEQ[,SEQ...]`` (e.g.
     ``mixed:exclude=camel,dog``), so that collections for a model scored on those clips never show
@@ -279,6 +331,10 @@ def make_background_source(spec: str = "mixed", data_root=None) -> BackgroundSou
         kind, sequences = spec.split(":", 1)[0], _kept_sequences(spec, data_root)
     if kind == "solid":
         return Solid()
+    if kind == "clutter":
+        return Clutter()
+    if kind == "synthetic":
+        return Mixed([Clutter(), Solid()], [0.7, 0.3])
     if kind == "davis":
         return DavisRegions(data_root, sequences=sequences)
     if kind == "davis-inpaint":
