@@ -84,7 +84,7 @@ step_train() {
         | tee "$WORK/train_$run.log" | tail -n 40
 }
 
-# Several trainings at once (VARIANTS="bird:CONFIG quadruped:CONFIG ...", configs/train/CONFIG.json):
+# Several trainings at once (VARIANTS="bird:CONFIG[:STAGE1:STAGE2] quadruped:CONFIG ...", configs/train/CONFIG.json):
 # a 64 px step is host-bound, so one GPU and 16 cores serve several runs. Data first (both categories
 # in parallel, NPROC writers each, once), then every variant in parallel; run folder train_CATEGORY_CONFIG.
 step_variants() {
@@ -96,13 +96,28 @@ step_variants() {
     for c in bird quadruped; do [ -f "$WORK/data_$c.log" ] && tail -n 1 "$WORK/data_$c.log"; done
     [ $fail = 0 ] || return 1
     pids=()
+    local cat cfg s1 s2
     for v in $VARIANTS; do
-        (CATEGORY=${v%%:*} CONFIG=${v#*:} RUN="${v%%:*}_${v#*:}" step_train > "$WORK/variant_${v%%:*}_${v#*:}.log" 2>&1) &
+        # CATEGORY:CONFIG[:STAGE1:STAGE2] (steps default to STAGE1 / STAGE2)
+        IFS=: read -r cat cfg s1 s2 <<< "$v"
+        (CATEGORY=$cat CONFIG=$cfg RUN="${cat}_$cfg" STAGE1=${s1:-${STAGE1:-4000}} STAGE2=${s2:-${STAGE2:-4000}} step_train \
+            > "$WORK/variant_${cat}_$cfg.log" 2>&1) &
         pids+=($!)
     done
     for p in "${pids[@]}"; do wait "$p" || fail=1; done
-    for v in $VARIANTS; do echo "--- $v"; grep -E "step [0-9]+: iou|Error|error" "$WORK/variant_${v%%:*}_${v#*:}.log" | tail -n 12; done
+    for v in $VARIANTS; do
+        IFS=: read -r cat cfg s1 s2 <<< "$v"
+        echo "--- $v"; grep -E "step [0-9]+: iou|Error|error" "$WORK/variant_${cat}_$cfg.log" | tail -n 12
+    done
     return 0
+}
+
+# The conformance suite on CUDA in the background (while trainings run: it checks results, not speed);
+# its log joins the packed results. TEST_K selects (default: the backends installed by this script).
+step_confbg() {
+    (VMR_TEST_DEVICE=cuda timeout "${CONF_TIMEOUT:-500}" python3 -m pytest -q -ra -p no:cacheprovider tests/conformance \
+        tests/test_cameras.py -k "${TEST_K:-not warp}" > "$WORK/eval_conformance_cuda.md" 2>&1 &)
+    echo "conformance started in the background: $WORK/eval_conformance_cuda.md"
 }
 
 # Table 1 on the device: a seed-999 test collection per category (no training run uses that seed),
