@@ -39,6 +39,8 @@ TARGETS_TEXT = {
     "dense_100x": "fastest backend >= 100x faster than dense (fwd+bwd) on both target cases",
     "ns_per_pair_30": "fastest backend <= 30 ns per relevant pair (fwd+bwd) on both target cases",
     "within_3x": "warp / drjit each within 3x of the fastest on both target cases",
+    "warp_within_2x": "warp within 2x of the fastest on both target cases (issue 15)",
+    "fastest_25ms": "fastest backend <= 25 ms fwd+bwd at sphere1280-b8-128 (issue 15)",
     "torch_20x": "torch >= 20x faster than dense (fwd+bwd) on both target cases",
     "pair_cost_flat": "ns/pair of the fastest backend changes < 3x from 1,280 to 81,920 faces at 256 px",
 }
@@ -299,6 +301,16 @@ def evaluate_targets(records: list[dict], available: dict | None = None) -> list
                 checks.append(ratio <= 3)
                 parts.append(f"{r['name']}: {be} {_med(e):.3f} s = {ratio:.2f}x of the fastest ({name})")
         add("within_3x", checks, parts, meas, text=f"{be} within 3x of the fastest on both target cases")
+        if be == "warp":
+            # the same records at the tighter bound: not run stays None, a failed run stays False
+            tight = [c if r["name"] not in meas else meas[r["name"]] <= 2 for c, r in zip(checks, tcases)]
+            add("warp_within_2x", tight, parts, meas)
+
+    r = recs.get("sphere1280-b8-128")
+    name, t = fastest(r) if r is not None else (None, None)
+    add("fastest_25ms", [None if r is None else (t is not None and t <= 0.025)],
+        [f"sphere1280-b8-128: {name} {t * 1e3:.1f} ms" if t is not None else "sphere1280-b8-128: not timed"],
+        None if t is None else {"backend": name, "fwd_bwd_s": t})  # fmt: skip
 
     def torch_pick(r):
         e = r["backends"].get("torch") or {}
