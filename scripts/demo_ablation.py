@@ -1,0 +1,78 @@
+"""Loss ablations of the demo's adaptation: each variant adapts the shipped bird model to the demo
+video (``vmr demo``'s video and sizes: 70 frames at 64 px, windows of 20, stride 10, batch 8) with a
+fixed number of iterations per window, and prints J (withheld frames), PCK@0.1 and the symmetric
+Chamfer before -> after as a Markdown table (JSON per variant in OUT).
+
+    python scripts/demo_ablation.py --out /tmp/ablation --variants "default;base_invariance=0;arap=10"
+
+A variant is a comma list of ``AdaptWeights`` fields (``base_invariance=0`` switches that loss off)
+and ``lr=...``; "default" is the shipped settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from vmr.adapt.adapt import adapt
+from vmr.adapt.config import AdaptConfig, AdaptWeights
+from vmr.adapt.harness import json_safe, rendered_truth, score_predictions, withheld_positions
+from vmr.data import RenderedVideo
+from vmr.demo import render_demo_video, shipped_model_path
+from vmr.eval.chamfer import ChamferProtocol
+from vmr.model.predict import load_predictor_model
+
+
+def parse_variant(text: str) -> tuple[AdaptWeights, dict]:
+    """'mask=0,lr=1e-4' -> (AdaptWeights with mask 0, {'lr': 1e-4}); 'default' -> the defaults."""
+    pairs = [p.split("=", 1) for p in text.split(",") if p and p != "default"]
+    bad = [p[0] for p in pairs if len(p) != 2]
+    if bad:
+        raise SystemExit(f"variant {text!r}: expected NAME=VALUE pairs, got {bad}")
+    extra = {k: float(v) for k, v in pairs if k == "lr"}
+    return AdaptWeights(**{k: float(v) for k, v in pairs if k != "lr"}), extra
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--variants", default="default", help="';'-separated variants (see the module docstring)")
+    ap.add_argument("--iterations", type=int, default=40, help="iterations per window (default 40)")
+    ap.add_argument("--model", default=None, help="model file (default: the shipped models/bird.pt)")
+    ap.add_argument("--renderer", default="drjit")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model_path = Path(args.model) if args.model else shipped_model_path()
+    video = out / "video"
+    if not video.exists():
+        render_demo_video(video, 70, 64, False)
+    items, truth = RenderedVideo(video, ground_truth=False), rendered_truth(video)
+    protocol = ChamferProtocol(num_points=10000)
+    rows = ["| variant | J before | J after | PCK before | PCK after | Chamfer before | Chamfer after | s |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for text in args.variants.split(";"):
+        weights, extra = parse_variant(text)
+        model = load_predictor_model(model_path, "cpu")
+        cfg = AdaptConfig(window_size=20, stride=10, iterations=args.iterations, batch_size=8,
+                          renderer=args.renderer, weights=weights, **extra).resolved()  # fmt: skip
+        t0 = time.time()
+        name = text.replace("=", "").replace(",", "_") or "default"
+        res = adapt(model, items, cfg, out / f"run_{name}", progress=False, write=False)
+        withheld = withheld_positions(truth, cfg.withhold_masks_every)
+        sc = {s: score_predictions(model, p, truth, withheld, res.renderer, res.z_offset, s == "after", protocol)
+              for s, p in (("before", res.before), ("after", res.after))}  # fmt: skip
+        (out / f"scores_{name}.json").write_text(json.dumps(json_safe(sc), indent=1))
+        b, a = sc["before"], sc["after"]
+        rows.append(f"| {text} | {b['J']:.4f} | {a['J']:.4f} | {b['pck']:.4f} | {a['pck']:.4f} | "
+                    f"{b['chamfer']['symmetric']:.4f} | {a['chamfer']['symmetric']:.4f} | {time.time() - t0:.0f} |")
+        print(rows[-1], flush=True)
+    (out / "table.md").write_text("\n".join(rows) + "\n")
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
