@@ -52,6 +52,8 @@ from pathlib import Path
 
 import torch
 
+from vmr.adapt.config import COEFFICIENT_ANCHOR_WEIGHT
+
 #: Environment variable naming the folder of the shipped models (default: the project's ``models/``).
 MODELS_ENV = "VMR_MODELS"
 #: The input size when the model file's meta does not record one (the shipped bird model: 64 px).
@@ -74,6 +76,8 @@ class DemoConfig:
     points per mesh of the Chamfer protocol. collection_images, train_steps, train_batch: the
     ``--from-scratch`` sizes. seed: the adaptation's batch seed. lr: Adam's learning rate (None:
     :data:`vmr.adapt.config.LEARNING_RATE`, the measured default; the paper's is 1e-4).
+    coefficient_anchor: weight of :mod:`vmr.adapt.anchor` (not the paper's; 0 gives the paper's
+    losses; default :data:`vmr.adapt.config.COEFFICIENT_ANCHOR_WEIGHT`, measured on this video).
     """
 
     out: str = "outputs/demo"
@@ -97,6 +101,7 @@ class DemoConfig:
     train_batch: int = 16
     seed: int = 0
     lr: float | None = None
+    coefficient_anchor: float = COEFFICIENT_ANCHOR_WEIGHT
     progress: bool = True
 
     def __post_init__(self):
@@ -120,6 +125,9 @@ class DemoConfig:
             raise ValueError(f"DemoConfig.safety={self.safety!r}: expected >= 1")
         if self.lr is not None and not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"DemoConfig.lr={self.lr!r}: expected a number > 0 or None")
+        c = self.coefficient_anchor
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
+            raise ValueError(f"DemoConfig.coefficient_anchor={c!r}: expected a finite number >= 0")
         if isinstance(self.train_steps, bool) or not isinstance(self.train_steps, int) or self.train_steps < 0:
             raise ValueError(f"DemoConfig.train_steps={self.train_steps!r}: expected an integer >= 0")
 
@@ -310,7 +318,7 @@ def load_average() -> list[float] | None:
 def run_demo(cfg: DemoConfig) -> dict:
     """Run every stage of the module docstring; returns the summary (also ``OUT/summary.json``)."""
     from vmr.adapt.adapt import adapt
-    from vmr.adapt.config import AdaptConfig
+    from vmr.adapt.config import AdaptConfig, AdaptWeights
     from vmr.adapt.harness import json_safe, rendered_truth, score_predictions, withheld_positions
     from vmr.adapt.windows import sliding_windows
     from vmr.data import RenderedVideo
@@ -342,8 +350,9 @@ def run_demo(cfg: DemoConfig) -> dict:
     items = RenderedVideo(video_dir, ground_truth=False)
     truth = rendered_truth(video_dir)
     lr = {} if cfg.lr is None else {"lr": cfg.lr}
+    weights = AdaptWeights(coefficient_anchor=cfg.coefficient_anchor)
     config = AdaptConfig(window_size=min(cfg.window, cfg.frames), stride=min(cfg.stride, cfg.window, cfg.frames),
-                         iterations=cfg.iterations or 1, batch_size=cfg.batch_size, seed=cfg.seed,
+                         iterations=cfg.iterations or 1, batch_size=cfg.batch_size, seed=cfg.seed, weights=weights,
                          renderer=cfg.renderer, device=cfg.device, **lr).resolved()  # fmt: skip
     windows = sliding_windows(len(items), config.window_size, config.stride)
     protocol = ChamferProtocol(num_points=cfg.chamfer_points)
@@ -432,6 +441,8 @@ def add_demo_command(sub) -> argparse.ArgumentParser:
                     help="iterations per window (default: as many as the budget allows, at most 40)")
     sp.add_argument("--lr", type=float, default=None,
                     help="adaptation learning rate (default: vmr adapt's measured 1e-5; the paper's: 1e-4)")
+    sp.add_argument("--coefficient-anchor", type=float, default=d.coefficient_anchor,
+                    help="weight of the basis-coefficient anchor (not the paper's; 0: the paper's losses)")
     sp.add_argument("--chamfer-points", type=int, default=d.chamfer_points, help="points per mesh for Chamfer")
     sp.add_argument("--collection-images", type=int, default=d.collection_images, help="--from-scratch images")
     sp.add_argument("--train-steps", type=int, default=d.train_steps, help="--from-scratch steps per stage")
@@ -446,6 +457,7 @@ def cmd_demo(args) -> int:
                      image_size=args.image_size, window=args.window, stride=args.stride, batch_size=args.batch_size,
                      iterations=args.iterations, chamfer_points=args.chamfer_points,
                      collection_images=args.collection_images, train_steps=args.train_steps, lr=args.lr,
+                     coefficient_anchor=args.coefficient_anchor,
                      progress=not args.quiet)  # fmt: skip
     run_demo(cfg)
     return 0

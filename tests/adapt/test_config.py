@@ -41,9 +41,11 @@ def test_withheld_frames_are_two_modulo_five():
 
 def test_every_loss_can_be_switched_off_but_not_all():
     names = [f.name for f in dataclasses.fields(AdaptWeights)]
-    for name in names:
+    on = AdaptWeights().active()
+    assert set(on) == set(names) - {"coefficient_anchor"}  # the paper's losses; the anchor is an opt-in addition
+    for name in on:
         w = dataclasses.replace(AdaptWeights(), **{name: 0.0})
-        assert name not in w.active() and len(w.active()) == len(names) - 1
+        assert name not in w.active() and len(w.active()) == len(on) - 1
     with pytest.raises(ValueError, match="every loss weight is 0"):
         AdaptConfig(weights=AdaptWeights(**{n: 0.0 for n in names}))
 

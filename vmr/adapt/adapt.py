@@ -65,6 +65,7 @@ from vmr.model.model import CategoryModel, Reconstruction
 from vmr.model.network import StageFlags
 from vmr.model.objective import Objective
 
+from .anchor import coefficient_anchor_loss
 from .config import AdaptConfig
 from .losses import base_invariance_loss, derangement, texture_invariance_loss
 from .windows import Window, reporting_windows, sliding_windows
@@ -363,6 +364,7 @@ class _Run:
         self.lw = objective_weights(config)
         self.part_loss = part_loss if config.weights.part > 0 else None
         self.offset: torch.Tensor | None = None
+        self.untuned_beta: torch.Tensor | None = None  # (N, N_b), set by adapt() from the untuned predictions
         self.windows = sliding_windows(len(frames), config.window_size, config.stride)
         self.reporting = reporting_windows(self.windows, len(frames))
         self.withheld = torch.tensor([config.is_withheld(f) for f in frames.frame_indices], dtype=torch.bool)
@@ -425,6 +427,8 @@ class _Run:
                                                             self.cfg.detach_base_invariance)  # fmt: skip
         if self.part_loss is not None:
             terms["part"] = self.part_loss.loss(rec, (pick - window.start).to(self.device))
+        if w.coefficient_anchor > 0:
+            terms["coefficient_anchor"] = coefficient_anchor_loss(rec.prediction.beta, self.untuned_beta[pick])
         return terms
 
     def step(self, window: Window, iteration: int) -> dict[str, float]:
@@ -537,6 +541,7 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
         log, scores, first = list(state["log"]), list(state["hypothesis_scores"]), int(state["next_window"])
         if progress and first < len(run.windows):
             print(f"resuming {ckpt}: {first} of {len(run.windows)} windows done")
+    run.untuned_beta = before.beta  # (N, N_b) on the CPU: the coefficient anchor's targets
     out.mkdir(parents=True, exist_ok=True)
     if progress and first == 0:
         print(f"adapting to {n} frames at {frames.size} px: {len(run.windows)} windows of {config.window_size} "

@@ -19,7 +19,15 @@ import json
 import math
 from pathlib import Path
 
-from .config import LAPLACIAN_WEIGHT, LOSS_NAMES, PAPER_LAPLACIAN_WEIGHT, PAPER_LEARNING_RATE, AdaptConfig, AdaptWeights
+from .config import (
+    COEFFICIENT_ANCHOR_WEIGHT,
+    LAPLACIAN_WEIGHT,
+    LOSS_NAMES,
+    PAPER_LAPLACIAN_WEIGHT,
+    PAPER_LEARNING_RATE,
+    AdaptConfig,
+    AdaptWeights,
+)
 
 DEFAULTS = AdaptConfig()
 
@@ -79,7 +87,12 @@ def add_adapt_options(sp) -> None:
                          "windows only predict; metrics.json's time_budget says what was cut)")
     sp.add_argument("--laplacian-weight", type=float, default=LAPLACIAN_WEIGHT,
                     help=f"Laplacian weight (the paper's: {PAPER_LAPLACIAN_WEIGHT})")  # fmt: skip
+    sp.add_argument("--coefficient-anchor", type=float, default=DEFAULTS.weights.coefficient_anchor,
+                    help="weight of the anchor of each frame's basis coefficients to the untuned prediction (not "
+                         f"the paper's: 0, off; vmr demo uses {COEFFICIENT_ANCHOR_WEIGHT:g}; vmr.adapt.anchor)")
     for name in LOSS_NAMES:
+        if name == "coefficient_anchor":
+            continue  # off unless --coefficient-anchor turns it on
         sp.add_argument(_flag(name), dest=f"no_{name}", action="store_true", help=f"switch the {name} loss off")
     sp.add_argument("--fps", type=float, default=DEFAULTS.fps, help="frame rate of the MP4 and the GLB animation")
     sp.add_argument("--display-size", type=int, default=DEFAULTS.display_size, help="side of each MP4 panel")
@@ -88,8 +101,9 @@ def add_adapt_options(sp) -> None:
 
 def config_from_args(args) -> AdaptConfig:
     """The :class:`AdaptConfig` of parsed arguments (ValueError naming a bad value's option)."""
-    weights = dataclasses.replace(AdaptWeights(), laplacian=args.laplacian_weight)
-    off = {name: 0.0 for name in LOSS_NAMES if getattr(args, f"no_{name}")}
+    weights = dataclasses.replace(AdaptWeights(), laplacian=args.laplacian_weight,
+                                  coefficient_anchor=args.coefficient_anchor)  # fmt: skip
+    off = {name: 0.0 for name in LOSS_NAMES if getattr(args, f"no_{name}", False)}
     weights = dataclasses.replace(weights, **off)
     if not weights.active():
         raise ValueError("every loss is switched off (--no-...): nothing to optimise")

@@ -50,6 +50,13 @@ LEARNING_RATE = 1e-5
 # rotation change 16.3 -> 6.7 deg / frame (12.3): no better shape and a worse J, so the flag stays off.
 DETACH_BASE_INVARIANCE = False
 
+# The coefficient anchor (vmr.adapt.anchor) is not the paper's and is off in AdaptWeights; the demo
+# uses this weight. Measured on the demo's video (shipped bird model, windows 20 / 10, 40 iterations,
+# batch 8, lr 1e-5, drjit on the CPU; symmetric Chamfer untuned 0.0959): without the anchor 0.1011,
+# with weight 10 0.0952 (J 0.543 -> 0.584, PCK 0.338 -> 0.473), 100 0.0957 (J -> 0.559).
+# docs/demo_ablation.md has the table.
+COEFFICIENT_ANCHOR_WEIGHT = 10.0
+
 BATCH_CPU = 8
 BATCH_GPU = 16
 
@@ -61,7 +68,9 @@ class AdaptWeights:
     mask: soft negative IoU with the frame's mask; texture: perceptual distance of the textured
     render inside the mask (shape and camera detached, as in training); laplacian, arap: the
     shape regularisers of :mod:`vmr.meshreg`; texture_invariance, base_invariance: the swap losses
-    of :mod:`vmr.adapt.losses`; part: the part-correspondence loss (an optional module).
+    of :mod:`vmr.adapt.losses`; part: the part-correspondence loss (an optional module);
+    coefficient_anchor: :mod:`vmr.adapt.anchor` (not the paper's: 0, off, by default; the demo
+    turns it on, see :data:`COEFFICIENT_ANCHOR_WEIGHT`).
     """
 
     mask: float = 0.1
@@ -71,6 +80,7 @@ class AdaptWeights:
     texture_invariance: float = 2.0
     part: float = 1.0
     base_invariance: float = 1.0
+    coefficient_anchor: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):

@@ -1,0 +1,24 @@
+"""The coefficient anchor of online adaptation (an addition to the paper's losses, off by default).
+
+Tuning on a video's silhouettes moves each frame's basis coefficients beta (the mixture of the
+category's base shapes) toward whatever base fits the mask, which a silhouette does not pin down
+in depth. The anchor keeps each frame's coefficients near the untuned model's prediction for that
+same frame: it is computed from the model's own predictions before adaptation, never from ground
+truth, so it is a prior, not supervision. ``docs/demo_ablation.md`` has what it measured.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def coefficient_anchor_loss(beta: torch.Tensor, beta0: torch.Tensor) -> torch.Tensor:
+    """Squared distance of the basis coefficients to their untuned values. -> scalar.
+
+    beta (B, N_b): the coefficients of a batch's frames now; beta0 (B, N_b): the untuned model's
+    coefficients of the same frames (no gradient). Concretely,
+    loss = mean over b of sum over k of (beta[b, k] - beta0[b, k])^2.
+    """
+    if beta.ndim != 2 or beta.shape != beta0.shape:
+        raise ValueError(f"beta {tuple(beta.shape)} and beta0 {tuple(beta0.shape)}: expected the same (B, N_b)")
+    return ((beta - beta0.detach().to(beta)) ** 2).sum(dim=1).mean()
