@@ -7,7 +7,7 @@ import torch
 
 from tests.adapt.synthetic import write_video
 from vmr.adapt.adapt import adapt
-from vmr.adapt.anchor import coefficient_anchor_loss
+from vmr.adapt.anchor import coefficient_anchor_loss, temporal_mean
 from vmr.adapt.config import AdaptConfig, AdaptWeights
 from vmr.data import RealVideo
 from vmr.model.model import CategoryModel
@@ -32,6 +32,17 @@ def test_value_is_the_batch_mean_of_the_squared_distance_and_beta0_gets_no_gradi
     loss.backward()
     assert beta.grad is not None and beta0.grad is None
     assert float(coefficient_anchor_loss(beta0.detach(), beta0)) == 0.0
+
+
+def test_temporal_mean_averages_a_centred_run_and_repeats_the_ends():
+    beta = torch.tensor([[0.0], [3.0], [6.0], [9.0]])
+    assert torch.equal(temporal_mean(beta, 0), beta)
+    # out[n] = mean of beta[clamp(n - 1 .. n + 1)]
+    assert torch.allclose(temporal_mean(beta, 1), torch.tensor([[1.0], [3.0], [6.0], [8.0]]))
+    with pytest.raises(ValueError, match="radius"):
+        temporal_mean(beta, -1)
+    with pytest.raises(ValueError, match="expected"):
+        temporal_mean(torch.zeros(4), 1)
 
 
 def test_shapes_must_match():

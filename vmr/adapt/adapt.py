@@ -65,7 +65,7 @@ from vmr.model.model import CategoryModel, Reconstruction
 from vmr.model.network import StageFlags
 from vmr.model.objective import Objective
 
-from .anchor import coefficient_anchor_loss
+from .anchor import coefficient_anchor_loss, temporal_mean
 from .config import AdaptConfig
 from .losses import base_invariance_loss, derangement, texture_invariance_loss
 from .windows import Window, reporting_windows, sliding_windows
@@ -541,7 +541,7 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
         log, scores, first = list(state["log"]), list(state["hypothesis_scores"]), int(state["next_window"])
         if progress and first < len(run.windows):
             print(f"resuming {ckpt}: {first} of {len(run.windows)} windows done")
-    run.untuned_beta = before.beta  # (N, N_b) on the CPU: the coefficient anchor's targets
+    run.untuned_beta = temporal_mean(before.beta, config.anchor_radius)  # (N, N_b), the anchor's targets
     out.mkdir(parents=True, exist_ok=True)
     if progress and first == 0:
         print(f"adapting to {n} frames at {frames.size} px: {len(run.windows)} windows of {config.window_size} "

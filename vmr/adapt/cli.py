@@ -90,6 +90,8 @@ def add_adapt_options(sp) -> None:
     sp.add_argument("--coefficient-anchor", type=float, default=DEFAULTS.weights.coefficient_anchor,
                     help="weight of the anchor of each frame's basis coefficients to the untuned prediction (not "
                          f"the paper's: 0, off; vmr demo uses {COEFFICIENT_ANCHOR_WEIGHT:g}; vmr.adapt.anchor)")
+    sp.add_argument("--anchor-radius", type=int, default=DEFAULTS.anchor_radius,
+                    help="the anchor's target: the untuned coefficients averaged over frames n-r..n+r")
     for name in LOSS_NAMES:
         if name == "coefficient_anchor":
             continue  # off unless --coefficient-anchor turns it on
@@ -112,6 +114,7 @@ def config_from_args(args) -> AdaptConfig:
                        camera_hypotheses=args.camera_hypotheses, withhold_masks_every=args.withhold_masks_every,
                        detach_base_invariance=args.detach_base_invariance, carry_adam_state=not args.reset_adam,
                        camera_lr_scale=args.camera_lr_scale, warmup_iterations=args.warmup_iterations,
+                       anchor_radius=args.anchor_radius,
                        renderer=args.renderer, device=args.device, fps=args.fps,
                        display_size=args.display_size)  # fmt: skip
 

@@ -52,10 +52,13 @@ DETACH_BASE_INVARIANCE = False
 
 # The coefficient anchor (vmr.adapt.anchor) is not the paper's and is off in AdaptWeights; the demo
 # uses this weight. Measured on the demo's video (shipped bird model, windows 20 / 10, 40 iterations,
-# batch 8, lr 1e-5, drjit on the CPU; symmetric Chamfer untuned 0.0959): without the anchor 0.1011,
-# with weight 10 0.0952 (J 0.543 -> 0.584, PCK 0.338 -> 0.473), 100 0.0957 (J -> 0.559).
-# docs/demo_ablation.md has the table.
+# batch 8, lr 1e-5, drjit on the CPU; symmetric Chamfer untuned 0.0959): without the anchor 0.1011;
+# at radius 0, weight 10 gave 0.0952 (J 0.543 -> 0.584, PCK 0.338 -> 0.473), 30 0.0955, 100 0.0957
+# (J -> 0.559). Anchoring each frame to its own untuned coefficients (radius 0) kept their per-frame noise: jitter
+# 0.00228 -> 0.00231 (without the anchor 0.0020); to their mean over frames n - 2 .. n + 2 (radius 2):
+# Chamfer 0.0954, J 0.583, PCK 0.474, jitter 0.00162. docs/demo_ablation.md has the table.
 COEFFICIENT_ANCHOR_WEIGHT = 10.0
+ANCHOR_RADIUS = 2
 
 BATCH_CPU = 8
 BATCH_GPU = 16
@@ -113,6 +116,9 @@ class AdaptConfig:
     every parameter at ``lr``; 0: the head is frozen, the encoder under it still tuned).
     warmup_iterations: the learning rate ramps linearly from lr / W to lr over the run's first W
     iterations (0: the paper's constant lr; see :func:`vmr.adapt.adapt.lr_factor`).
+    anchor_radius: the coefficient anchor's target is the untuned coefficients averaged over frames
+    n - r .. n + r (:func:`vmr.adapt.anchor.temporal_mean`); used only when
+    ``weights.coefficient_anchor > 0``.
     """
 
     window_size: int = 50
@@ -128,6 +134,7 @@ class AdaptConfig:
     carry_adam_state: bool = True
     camera_lr_scale: float = 1.0
     warmup_iterations: int = 0
+    anchor_radius: int = ANCHOR_RADIUS
     renderer: str = "auto"
     device: str = "cpu"
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
@@ -151,6 +158,9 @@ class AdaptConfig:
             raise ValueError(f"AdaptConfig.withhold_masks_every={w!r}: expected 0 (none) or an integer >= 2")
         if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"AdaptConfig.lr={self.lr!r}: expected a number > 0")
+        r = self.anchor_radius
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise ValueError(f"AdaptConfig.anchor_radius={r!r}: expected an integer >= 0")
         wu = self.warmup_iterations
         if isinstance(wu, bool) or not isinstance(wu, int) or wu < 0:
             raise ValueError(f"AdaptConfig.warmup_iterations={wu!r}: expected an integer >= 0")
