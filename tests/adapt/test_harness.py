@@ -139,3 +139,23 @@ def test_keypoint_pck_scores_the_models_keypoints_where_the_video_has_them(video
     model.set_keypoint_vertices(kv[:-1])
     assert keypoint_pck(model, preds, truth, z)["pck"] is None  # K differs from the video's
 
+
+
+def test_the_anchor_row_comes_only_when_asked_and_only_it_has_the_anchor(video, monkeypatch):
+    a = write_tiny_model(video / "anchor.pt", seed=0)
+    out = video / "eval_anchor"
+    argv = ["evaluate-video", "--checkpoint", f"acmr-vid={a}", "--video", video / "video", "--out", out,
+            "--window", FRAMES, "--stride", FRAMES, "--iterations", 1, "--batch-size", 2, "--renderer", "torch",
+            "--chamfer-points", POINTS, "--coefficient-anchor", 10, "--quiet"]
+    assert run_vmr(argv, add_evaluate_video_command, monkeypatch) == 0
+    result = json.loads((out / "evaluate_video.json").read_text())
+    assert [r["tuned"] for r in result["rows"]] == ["no", "no invariance", "all", "anchor"]
+    assert result["rows"][3]["row"] == "acmr-vid, tuned with all losses + coefficient anchor 10"
+    assert result["config"]["weights"]["coefficient_anchor"] == 0.0 and result["anchor"] == 10  # paper rows, anchor row
+
+
+def test_a_negative_anchor_is_refused(video):
+    from vmr.adapt.harness import evaluate_video
+
+    with pytest.raises(ValueError, match="anchor=-1"):
+        evaluate_video([("m", tiny_model())], [], None, AdaptConfig(), video / "x", anchor=-1)

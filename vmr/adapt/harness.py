@@ -227,23 +227,27 @@ def without_invariance(config: AdaptConfig) -> AdaptConfig:
 
 def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, config: AdaptConfig, out,
                    protocol: ChamferProtocol | None = None, progress: bool = True, names=None,
-                   tune: bool = True) -> dict:  # fmt: skip
+                   tune: bool = True, anchor: float = 0.0) -> dict:  # fmt: skip
     """The Table 2 rows for one video.
 
     Args:
         models: [(label, CategoryModel)]: each gets an untuned row; the last one is also tuned
-            (twice, on copies: without the invariance losses, and with all of them) unless not ``tune``.
+            (twice, on copies: without the invariance losses, and with all of them) unless not ``tune``;
+            ``anchor`` > 0 adds a third tuned row, all losses plus :mod:`vmr.adapt.anchor` at that
+            weight (not the paper's; the first two rows never have it).
         items: the video's items (what :func:`vmr.adapt.adapt.adapt` takes; no ground truth).
         truth: its :class:`VideoTruth`; config: the adaptation settings; out: a folder for the
             adaptation checkpoints (``out/tuned_*``).
 
     Returns {"rows": [{"row", "model", "tuned", "seconds", **score_predictions(...)}], "config",
-    "withheld": positions}.
+    "anchor": the anchor row's weight (0: no such row), "withheld": positions}.
     """
     from .adapt import VideoFrames, adapt
 
     if not models:
         raise ValueError("models: at least one checkpoint is needed")
+    if not (isinstance(anchor, (int, float)) and math.isfinite(anchor) and anchor >= 0):
+        raise ValueError(f"anchor={anchor!r}: expected a finite number >= 0 (the coefficient anchor's weight)")
     from renderers.auto import resolve
 
     config = config.resolved()
@@ -259,8 +263,12 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
         rows.append({"row": f"{label}, per frame (no tuning)", "model": label, "tuned": "no",
                      "seconds": time.time() - t0, **row})  # fmt: skip
     label, base = models[-1]
-    variants = (("tuned without invariance losses", "no invariance", without_invariance(config)),
-                ("tuned with all losses", "all", config))  # fmt: skip
+    paper = dataclasses.replace(config, weights=dataclasses.replace(config.weights, coefficient_anchor=0.0))
+    variants = [("tuned without invariance losses", "no invariance", without_invariance(paper)),
+                ("tuned with all losses", "all", paper)]  # fmt: skip
+    if anchor > 0:
+        anchored = dataclasses.replace(config, weights=dataclasses.replace(config.weights, coefficient_anchor=anchor))
+        variants.append((f"tuned with all losses + coefficient anchor {anchor:g}", "anchor", anchored))
     for title, key, cfg in variants if tune else ():
         model = copy.deepcopy(base)
         t0 = time.time()
@@ -270,7 +278,7 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
                                 protocol, config.device)  # fmt: skip
         rows.append({"row": f"{label}, {title}", "model": label, "tuned": key, "seconds": time.time() - t0,
                      "renderer": result.renderer, "part_loss": result.part_loss, **row})  # fmt: skip
-    return {"rows": rows, "config": config.to_dict(), "withheld": withheld}
+    return {"rows": rows, "config": config.to_dict(), "anchor": anchor, "withheld": withheld}
 
 
 def _cell(v, fmt="{:.4g}") -> str:
@@ -360,6 +368,8 @@ def add_evaluate_video_command(sub) -> argparse.ArgumentParser:
                     help="withhold the masks of frames whose index is 2 modulo this (0: none)")  # fmt: skip
     sp.add_argument("--chamfer-points", type=int, default=ChamferProtocol().num_points, help="points per mesh")
     sp.add_argument("--no-tuning", action="store_true", help="only the untuned rows")
+    sp.add_argument("--coefficient-anchor", type=float, default=0.0,
+                    help="also a row tuned with the coefficient anchor at this weight (not the paper's; 0: no such row)")
     sp.add_argument("--quiet", action="store_true", help="no progress bars")
     sp.set_defaults(func=cmd_evaluate_video)
     return sp
@@ -400,7 +410,8 @@ def cmd_evaluate_video(args) -> int:
     out = Path(args.out) if args.out else Path(args.video).with_name(Path(args.video).name + ".evaluate_video")
     out.mkdir(parents=True, exist_ok=True)
     result = evaluate_video(models, items, truth, config, out, ChamferProtocol(num_points=args.chamfer_points),
-                            progress=not args.quiet, names=names, tune=not args.no_tuning)  # fmt: skip
+                            progress=not args.quiet, names=names, tune=not args.no_tuning,
+                            anchor=args.coefficient_anchor)  # fmt: skip
     table = markdown_table(result)
     result.update(video=str(args.video), image_size=size, table=table)
     (out / "table.md").write_text(table + "\n")
