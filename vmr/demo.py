@@ -76,8 +76,9 @@ class DemoConfig:
     points per mesh of the Chamfer protocol. collection_images, train_steps, train_batch: the
     ``--from-scratch`` sizes. seed: the adaptation's batch seed. lr: Adam's learning rate (None:
     :data:`vmr.adapt.config.LEARNING_RATE`, the measured default; the paper's is 1e-4).
-    coefficient_anchor: weight of :mod:`vmr.adapt.anchor` (not the paper's; 0 gives the paper's
-    losses; default :data:`vmr.adapt.config.COEFFICIENT_ANCHOR_WEIGHT`, measured on this video).
+    coefficient_anchor: weight of :mod:`vmr.adapt.anchor` (not the paper's; 0, the default, gives the
+    paper's losses; :data:`vmr.adapt.config.COEFFICIENT_ANCHOR_WEIGHT` is the weight measured on this
+    video, which does not carry over to the project's other videos: ``docs/demo_ablation.md``).
     """
 
     out: str = "outputs/demo"
@@ -101,7 +102,7 @@ class DemoConfig:
     train_batch: int = 16
     seed: int = 0
     lr: float | None = None
-    coefficient_anchor: float = COEFFICIENT_ANCHOR_WEIGHT
+    coefficient_anchor: float = 0.0
     progress: bool = True
 
     def __post_init__(self):
@@ -442,7 +443,8 @@ def add_demo_command(sub) -> argparse.ArgumentParser:
     sp.add_argument("--lr", type=float, default=None,
                     help="adaptation learning rate (default: vmr adapt's measured 1e-5; the paper's: 1e-4)")
     sp.add_argument("--coefficient-anchor", type=float, default=d.coefficient_anchor,
-                    help="weight of the basis-coefficient anchor (not the paper's; 0: the paper's losses)")
+                    help="weight of the basis-coefficient anchor (not the paper's; 0: the paper's losses; measured on "
+                         f"this video: {COEFFICIENT_ANCHOR_WEIGHT:g}, see docs/demo_ablation.md)")
     sp.add_argument("--chamfer-points", type=int, default=d.chamfer_points, help="points per mesh for Chamfer")
     sp.add_argument("--collection-images", type=int, default=d.collection_images, help="--from-scratch images")
     sp.add_argument("--train-steps", type=int, default=d.train_steps, help="--from-scratch steps per stage")

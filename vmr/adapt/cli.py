@@ -89,7 +89,8 @@ def add_adapt_options(sp) -> None:
                     help=f"Laplacian weight (the paper's: {PAPER_LAPLACIAN_WEIGHT})")  # fmt: skip
     sp.add_argument("--coefficient-anchor", type=float, default=DEFAULTS.weights.coefficient_anchor,
                     help="weight of the anchor of each frame's basis coefficients to the untuned prediction (not "
-                         f"the paper's: 0, off; vmr demo uses {COEFFICIENT_ANCHOR_WEIGHT:g}; vmr.adapt.anchor)")
+                         f"the paper's: 0, off; {COEFFICIENT_ANCHOR_WEIGHT:g} measured best on the demo's video only; "
+                         "vmr.adapt.anchor)")
     sp.add_argument("--anchor-radius", type=int, default=DEFAULTS.anchor_radius,
                     help="the anchor's target: the untuned coefficients averaged over frames n-r..n+r")
     for name in LOSS_NAMES:

@@ -50,13 +50,16 @@ LEARNING_RATE = 1e-5
 # rotation change 16.3 -> 6.7 deg / frame (12.3): no better shape and a worse J, so the flag stays off.
 DETACH_BASE_INVARIANCE = False
 
-# The coefficient anchor (vmr.adapt.anchor) is not the paper's and is off in AdaptWeights; the demo
-# uses this weight. Measured on the demo's video (shipped bird model, windows 20 / 10, 40 iterations,
+# The coefficient anchor (vmr.adapt.anchor) is not the paper's and is off everywhere by default; this
+# is the weight that measured best on the demo's video (shipped bird model, windows 20 / 10, 40 iterations,
 # batch 8, lr 1e-5, drjit on the CPU; symmetric Chamfer untuned 0.0959): without the anchor 0.1011;
 # at radius 0, weight 10 gave 0.0952 (J 0.543 -> 0.584, PCK 0.338 -> 0.473), 30 0.0955, 100 0.0957
 # (J -> 0.559). Anchoring each frame to its own untuned coefficients (radius 0) kept their per-frame noise: jitter
 # 0.00228 -> 0.00231 (without the anchor 0.0020); to their mean over frames n - 2 .. n + 2 (radius 2):
-# Chamfer 0.0954, J 0.583, PCK 0.474, jitter 0.00162. docs/demo_ablation.md has the table.
+# Chamfer 0.0954, J 0.583, PCK 0.474, jitter 0.00162. On the Table 2 videos (vmr evaluate-video
+# --coefficient-anchor 10) it lowered jitter everywhere but did not carry the Chamfer gain (horse 0.0503
+# -> 0.0514, flamingo 0.1258 -> 0.1255, both above untuned) and cost J (DAVIS dog 0.532 -> 0.435), so it
+# stays off. docs/demo_ablation.md has the tables.
 COEFFICIENT_ANCHOR_WEIGHT = 10.0
 ANCHOR_RADIUS = 2
 
@@ -72,8 +75,8 @@ class AdaptWeights:
     render inside the mask (shape and camera detached, as in training); laplacian, arap: the
     shape regularisers of :mod:`vmr.meshreg`; texture_invariance, base_invariance: the swap losses
     of :mod:`vmr.adapt.losses`; part: the part-correspondence loss (an optional module);
-    coefficient_anchor: :mod:`vmr.adapt.anchor` (not the paper's: 0, off, by default; the demo
-    turns it on, see :data:`COEFFICIENT_ANCHOR_WEIGHT`).
+    coefficient_anchor: :mod:`vmr.adapt.anchor` (not the paper's: 0, off, by default; see
+    :data:`COEFFICIENT_ANCHOR_WEIGHT` for what it measured).
     """
 
     mask: float = 0.1
