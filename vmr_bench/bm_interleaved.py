@@ -31,7 +31,7 @@ import torch
 
 import renderers
 from vmr_bench import cases as C
-from vmr_bench.timing import set_threads
+from vmr_bench.timing import apply_run_options
 
 ROOT = Path(__file__).resolve().parents[1]
 _BACKEND_CLASS = {"warp": ("backend", "WarpRenderer"), "drjit": ("renderer", "DrJitRenderer")}
@@ -83,12 +83,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=11, help="interleaved rounds per case (default 11)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads of torch, warp and Dr.Jit")
     a = p.parse_args(argv)
-    if a.repeats < 1:
-        p.error(f"--repeats={a.repeats}: expected a positive integer")
-    if a.threads is not None:
-        if a.threads < 1:
-            p.error(f"--threads={a.threads}: expected a positive integer")
-        set_threads(a.threads)
+    apply_run_options(p, a)
     specs = {s.name: s for s in C.standard_specs()}
     bad = [n for n in a.cases.split(",") if n not in specs]
     if bad:

@@ -27,7 +27,7 @@ import torch
 import renderers
 
 from . import cases as C
-from .timing import now, set_threads, sync
+from .timing import apply_run_options, now, sync
 
 ROUTES = ("alpha", "rgba_vertex", "rgba_surface")
 
@@ -100,12 +100,7 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=None,
                    help="CPU threads of every backend (torch.set_num_threads, VMR_WARP_THREADS, drjit's pool)")
     a = p.parse_args(argv)
-    if a.repeats < 1:
-        p.error(f"--repeats={a.repeats}: expected a positive integer")
-    if a.threads is not None:
-        if a.threads < 1:
-            p.error(f"--threads={a.threads}: expected a positive integer")
-        set_threads(a.threads)
+    apply_run_options(p, a)
     try:
         sizes = [int(s) for s in a.sizes.split(",") if s.strip()]
     except ValueError:

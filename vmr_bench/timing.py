@@ -50,6 +50,17 @@ def set_threads(n: int) -> None:
         drjit.set_thread_count(n)
 
 
+def apply_run_options(parser, args) -> None:
+    """The benchmarks' shared ``--repeats`` / ``--threads`` options: both must be positive (a parser
+    error naming the option otherwise); ``--threads`` N, when given, goes to :func:`set_threads`."""
+    if args.repeats < 1:
+        parser.error(f"--repeats={args.repeats}: expected a positive integer")
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads={args.threads}: expected a positive integer")
+        set_threads(args.threads)
+
+
 def sync(device: torch.device | str) -> None:
     if torch.device(device).type == "cuda":
         torch.cuda.synchronize(device)
