@@ -18,9 +18,9 @@ from pathlib import Path
 
 from vmr.adapt.adapt import adapt
 from vmr.adapt.config import AdaptConfig, AdaptWeights
-from vmr.adapt.harness import json_safe, rendered_truth, score_predictions, withheld_positions
+from vmr.adapt.harness import json_safe, rendered_truth, score_before_after
 from vmr.data import RenderedVideo
-from vmr.demo import render_demo_video, shipped_model_path
+from vmr.demo import DEMO_IMAGE_SIZE, DemoConfig, render_demo_video, shipped_model_path
 from vmr.eval.chamfer import ChamferProtocol
 from vmr.model.predict import load_predictor_model
 
@@ -45,25 +45,25 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    demo = DemoConfig()  # the demo's video and sizes
     model_path = Path(args.model) if args.model else shipped_model_path()
     video = out / "video"
     if not video.exists():
-        render_demo_video(video, 70, 64, False)
+        render_demo_video(video, demo.frames, DEMO_IMAGE_SIZE, False)
     items, truth = RenderedVideo(video, ground_truth=False), rendered_truth(video)
-    protocol = ChamferProtocol(num_points=10000)
+    protocol = ChamferProtocol(num_points=demo.chamfer_points)
     rows = ["| variant | J before | J after | PCK before | PCK after | Chamfer before | Chamfer after | s |",
             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for text in args.variants.split(";"):
         weights, extra = parse_variant(text)
         model = load_predictor_model(model_path, "cpu")
-        cfg = AdaptConfig(window_size=20, stride=10, iterations=args.iterations, batch_size=8,
-                          renderer=args.renderer, weights=weights, **extra).resolved()  # fmt: skip
+        cfg = AdaptConfig(window_size=demo.window, stride=demo.stride, iterations=args.iterations,
+                          batch_size=demo.batch_size, renderer=args.renderer, weights=weights,
+                          **extra).resolved()  # fmt: skip
         t0 = time.time()
         name = text.replace("=", "").replace(",", "_") or "default"
         res = adapt(model, items, cfg, out / f"run_{name}", progress=False, write=False)
-        withheld = withheld_positions(truth, cfg.withhold_masks_every)
-        sc = {s: score_predictions(model, p, truth, withheld, res.renderer, res.z_offset, s == "after", protocol)
-              for s, p in (("before", res.before), ("after", res.after))}  # fmt: skip
+        sc = score_before_after(model, res, truth, protocol)
         (out / f"scores_{name}.json").write_text(json.dumps(json_safe(sc), indent=1))
         b, a = sc["before"], sc["after"]
         rows.append(f"| {text} | {b['J']:.4f} | {a['J']:.4f} | {b['pck']:.4f} | {a['pck']:.4f} | "

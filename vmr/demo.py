@@ -320,7 +320,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     """Run every stage of the module docstring; returns the summary (also ``OUT/summary.json``)."""
     from vmr.adapt.adapt import adapt
     from vmr.adapt.config import AdaptConfig, AdaptWeights
-    from vmr.adapt.harness import json_safe, rendered_truth, score_predictions, withheld_positions
+    from vmr.adapt.harness import json_safe, rendered_truth, score_before_after, withheld_positions
     from vmr.adapt.windows import sliding_windows
     from vmr.data import RenderedVideo
     from vmr.eval.chamfer import ChamferProtocol
@@ -388,9 +388,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         write_outputs(result, model, None, progress=False)
     withheld = withheld_positions(truth, config.withhold_masks_every)
     with timer("metrics"):
-        scores = {stage: score_predictions(model, preds, truth, withheld, result.renderer, result.z_offset,
-                                           stage == "after", protocol)
-                  for stage, preds in (("before", result.before), ("after", result.after))}  # fmt: skip
+        scores = score_before_after(model, result, truth, protocol)
     rows = comparison(scores["before"], scores["after"])
     table = format_comparison(rows)
     contact = out / "adapt" / result.files.get("contact", "contact.png")

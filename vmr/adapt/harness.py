@@ -219,6 +219,20 @@ def untuned_predictions(model, images: torch.Tensor, device="cpu"):
     return out
 
 
+def score_before_after(model, result, truth: VideoTruth, protocol: ChamferProtocol | None = None) -> dict:
+    """{"before", "after"}: :func:`score_predictions` of an adaptation ``result``'s untuned and adapted
+    predictions (withheld frames from ``result.config``; the "after" row trained on the masks)."""
+    withheld = withheld_positions(truth, result.config.withhold_masks_every)
+    return {stage: score_predictions(model, preds, truth, withheld, result.renderer, result.z_offset,
+                                     stage == "after", protocol, result.config.device)
+            for stage, preds in (("before", result.before), ("after", result.after))}  # fmt: skip
+
+
+def with_anchor(config: AdaptConfig, weight: float) -> AdaptConfig:
+    """``config`` with the coefficient anchor's weight set to ``weight`` (0: the paper's losses)."""
+    return dataclasses.replace(config, weights=dataclasses.replace(config.weights, coefficient_anchor=weight))
+
+
 def without_invariance(config: AdaptConfig) -> AdaptConfig:
     """``config`` with the invariance losses (:data:`INVARIANCE_LOSSES`) switched off."""
     return dataclasses.replace(config, weights=dataclasses.replace(config.weights, **dict.fromkeys(INVARIANCE_LOSSES,
@@ -263,12 +277,12 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
         rows.append({"row": f"{label}, per frame (no tuning)", "model": label, "tuned": "no",
                      "seconds": time.time() - t0, **row})  # fmt: skip
     label, base = models[-1]
-    paper = dataclasses.replace(config, weights=dataclasses.replace(config.weights, coefficient_anchor=0.0))
+    paper = with_anchor(config, 0.0)
     variants = [("tuned without invariance losses", "no invariance", without_invariance(paper)),
                 ("tuned with all losses", "all", paper)]  # fmt: skip
     if anchor > 0:
-        anchored = dataclasses.replace(config, weights=dataclasses.replace(config.weights, coefficient_anchor=anchor))
-        variants.append((f"tuned with all losses + coefficient anchor {anchor:g}", "anchor", anchored))
+        title = f"tuned with all losses + coefficient anchor {anchor:g}"
+        variants.append((title, "anchor", with_anchor(config, anchor)))
     for title, key, cfg in variants if tune else ():
         model = copy.deepcopy(base)
         t0 = time.time()

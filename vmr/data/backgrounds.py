@@ -108,8 +108,9 @@ class Clutter(BackgroundSource):
     Concretely, the field is the sum of ``octaves`` bicubically upsampled uniform-noise grids
     (cells of side/2**(o+1), amplitude 0.5**o), its three channels mixed by a random 3x3 colour
     matrix around a random mean colour; then ``shapes`` filled shapes and strokes of random
-    colours and sizes (2-40 % of the side) are drawn on it, and a Gaussian blur of sigma in
-    [0, 1.5] px softens it, and a random saturation in [0.3, 1] tones it down. Values are clipped to [0, 1]. Every draw comes from ``rng``.
+    colours and sizes (2-40 % of the side) are drawn on it, a Gaussian blur of sigma in [0, 1.5] px
+    softens it and a random saturation in [0.3, 1] tones it down. Values are clipped to [0, 1].
+    Every draw comes from ``rng``.
     """
 
     name = "clutter"
