@@ -189,3 +189,39 @@ def test_gloo_ddp_matches_one_process(tiny_collection, tmp_path):
     for a, b in zip(m1, m2):
         scale = float(a.abs().max())
         torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4 * scale + 1e-12)
+
+
+def test_stage2_starts_from_a_named_model_file(tiny_collection, tmp_path):
+    """init_model: a stage-1 model file gives the stage 2 the chain gives from its own stage-1 file; a
+    stage-2 model file keeps its bases; wrong stages, a missing file or other network settings fail."""
+    from vmr.model.io import load_model
+
+    cfg = tiny_config(tiny_collection, stage2_steps=2)
+    T.train(cfg, tmp_path / "chain", progress=False)
+    s1 = tmp_path / "chain" / "stage1.model.pt"
+    # the chain's own stage 2 from its stage-1 file (not the in-memory stage-1 model)
+    T.train(cfg, tmp_path / "fromfile", stages=("stage1",), progress=False)
+    T.train(cfg, tmp_path / "fromfile", stages=("stage2",), progress=False)
+    named = dataclasses.replace(cfg, init_model=str(s1))
+    T.train(named, tmp_path / "named", stages=("stage2",), progress=False)
+    a = _params(load_model(tmp_path / "fromfile" / "stage2.model.pt"))
+    b = _params(load_model(tmp_path / "named" / "stage2.model.pt"))
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+    s2 = tmp_path / "named" / "stage2.model.pt"
+    again = dataclasses.replace(cfg, init_model=str(s2))
+    T.train(again, tmp_path / "again", stages=("stage2",), progress=False)
+    before, after = load_model(s2), load_model(tmp_path / "again" / "stage2.model.pt")
+    assert torch.equal(before.fixed_bases, after.fixed_bases)
+    assert any(not torch.equal(v, after.state_dict()[k]) for k, v in before.state_dict().items()
+               if v.is_floating_point())  # fmt: skip
+
+    with pytest.raises(ValueError, match="--stages stage2"):
+        T.train(named, tmp_path / "bad", progress=False)
+    with pytest.raises(FileNotFoundError, match="no such model file"):
+        T.train(dataclasses.replace(cfg, init_model=str(tmp_path / "none.pt")), tmp_path / "bad",
+                stages=("stage2",), progress=False)  # fmt: skip
+    with pytest.raises(ValueError, match="texels_per_side"):
+        T.train(dataclasses.replace(named, texels_per_side=3), tmp_path / "bad", stages=("stage2",),
+                progress=False)  # fmt: skip

@@ -38,6 +38,8 @@ _TRAIN_FLAGS = {
     "val_every": (int, "validate every N steps"),
     "val_images": (int, "validation images"),
     "limit_images": (int, "use at most N training images"),
+    "init_model": (str, "a model file stage 2 starts from (with --stages stage2): a stage-1 model goes "
+                        "through K-means, a stage-2 model is trained on"),
 }
 
 

@@ -64,6 +64,10 @@ class TrainConfig:
     Sizes: ``stage1_steps``; ``stage2_steps`` split warm-up : full by ``stage2_warmup`` (the
     paper's 1 : 1); ``stage1_camera_warmup`` the fraction of stage 1 with the camera loss.
     ``batch_size`` is the global batch (split over processes under torchrun).
+    ``init_model``: a model file stage 2 starts from instead of this run's stage-1 output (only with
+    the stages ``("stage2",)``): a stage-1 model goes through K-means as usual; a stage-2 model keeps
+    its bases and is trained on from its weights (its warm-up runs again). Its network settings
+    (encoder, norm, uv_size, texels_per_side) must equal the run's.
     """
 
     data: str = ""
@@ -92,6 +96,7 @@ class TrainConfig:
     val_every: int = 500
     val_images: int = 256
     limit_images: int | None = None
+    init_model: str = ""
 
     def __post_init__(self):
         for name in ("batch_size", "save_every", "val_every", "val_images", "texels_per_side", "num_bases",
@@ -260,6 +265,25 @@ def new_stage2_model(cfg: TrainConfig, stage1: CategoryModel, bases: torch.Tenso
                if not k.startswith(("basis.", "deform.")) and k in own and own[k].shape == v.shape}  # fmt: skip
     model.net.load_state_dict(carried, strict=False)
     model.set_keypoint_vertices(stage1.keypoint_vertices.cpu())
+    return model
+
+
+def stage2_start_model(cfg: TrainConfig, out: Path, device) -> CategoryModel:
+    """The model stage 2 starts from: ``cfg.init_model`` if set, else ``out/stage1.model.pt``."""
+    from .io import load_model
+
+    path = Path(cfg.init_model) if cfg.init_model else out / "stage1.model.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: stage 2 starts from stage 1's model file; run stage 1 first "
+                                f"(--stages stage1) or name a model file (--init-model)")
+    model = load_model(path, device)
+    have = {"encoder": model.config.encoder, "norm": model.config.norm, "uv_size": tuple(model.config.uv_size),
+            "texels_per_side": model.texels_per_side}  # fmt: skip
+    want = {"encoder": cfg.encoder, "norm": cfg.norm, "uv_size": tuple(cfg.uv_size),
+            "texels_per_side": cfg.texels_per_side}  # fmt: skip
+    differ = {k: (have[k], want[k]) for k in have if have[k] != want[k]}
+    if differ:
+        raise ValueError(f"{path}: its network settings differ from the run's (model, run): {differ}")
     return model
 
 
@@ -551,6 +575,11 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
     for s in stages:
         if s not in STAGES:
             raise ValueError(f"stage {s!r}: expected one of {STAGES}")
+    if cfg.init_model and tuple(stages) != ("stage2",):
+        raise ValueError(f"TrainConfig.init_model={cfg.init_model!r} starts stage 2: run the stages ('stage2',) "
+                         f"alone (--stages stage2), not {tuple(stages)}")
+    if cfg.init_model and not Path(cfg.init_model).is_file():
+        raise FileNotFoundError(f"TrainConfig.init_model={cfg.init_model!r}: no such model file")
     t0 = time.time()
     train_set = load_images(cfg.data, "train", cfg.limit_images, progress)
     val_set = load_images(cfg.data, "val", cfg.val_images, progress)
@@ -581,12 +610,13 @@ def train(cfg: TrainConfig, out, stages=STAGES, resume: bool = False, progress: 
                 model = build_model(st["model_description"], st["model"])
             else:
                 if model is None:
-                    from .io import load_model
-
-                    model = load_model(out / "stage1.model.pt", device)
-                shapes = reconstruct_all(model.to(device), train_set, device)
-                bases = kmeans_bases(shapes, cfg.num_bases, _seed(cfg.seed, 4))
-                model = new_stage2_model(cfg, model.cpu(), bases)
+                    model = stage2_start_model(cfg, out, device)
+                if model.fixed_bases is None:
+                    shapes = reconstruct_all(model.to(device), train_set, device)
+                    bases = kmeans_bases(shapes, cfg.num_bases, _seed(cfg.seed, 4))
+                    model = new_stage2_model(cfg, model.cpu(), bases)
+                else:
+                    model = model.cpu().train()
             model = _run_and_record(ctx, "stage2", model, st, summary)
     finally:
         ctx.logger.close()
