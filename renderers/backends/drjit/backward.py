@@ -23,7 +23,8 @@ rule by hand:
     a = +-d2/sigma (min over three clamped segment distances), z_p = 1 / sum_k w'_k / z_k,
     w' = clip(w, 0, 1) / max(sum, 1e-5), w = cross / clamp(area): torch's clamp/clip gradients
     (inclusive bounds), the minimum routes to the lowest-index nearest edge (the tie rule of
-    ``renderers.constants``).
+    ``renderers.constants``). Pass 1 records that edge and the inside test in each pair's code
+    (``passes.pair_code``): only that edge's segment is recomputed here, bit for bit the forward's.
 
 The 9 corner gradients (and 3 texel / 9 corner-colour gradients) of each pair are scatter-added
 into the face arrays; pairs are face-major, so ``ReduceMode.Local`` pre-reduces within packets.
@@ -71,7 +72,7 @@ def pixel_factors(t, st, grads, settings, n_faces_f):
     return ka, u, wv
 
 
-def _backward_phase(static, fv, tex, pairs: PairArrays, sel_rgb, sel_alpha, acc, shift, s0, rgb, g, c: Consts,
+def _backward_phase(static, fv, tex, pairs: PairArrays, code, sel_rgb, sel_alpha, acc, shift, s0, rgb, g, c: Consts,
                     dims: Dims):  # fmt: skip
     """The pair backward as a frozen phase (``freeze.run``): (grad of fv, grad of tex), each
     where asked for. g: the flat (B, 4, H, W) output gradient; sel_rgb / sel_alpha: None where
@@ -86,13 +87,14 @@ def _backward_phase(static, fv, tex, pairs: PairArrays, sel_rgb, sel_alpha, acc,
     dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
     base = P.plane_index(t, dims, n_pixels, hw)
     grads = [dr.gather(F, g, base + dims.planes[k - 1] if k else base) for k in range(4)]
-    st = P.PixelState(pairs, P.crop(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha)
+    st = P.PixelState(pairs, P.crop(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha, code)
     ka, u, wv = pixel_factors(t, st, grads, modes, dims.n_faces_f)
     if sel_alpha is not None:
-        _alpha_pairs(t, fv, gfv, subset(pairs, sel_alpha), ka, modes, c)
+        _alpha_pairs(t, fv, gfv, subset(pairs, sel_alpha), dr.gather(t.UInt32, code, sel_alpha), ka, modes, c)
         dr.eval(gfv)
     if sel_rgb is not None:
-        _rgb_pairs(t, fv, tex, gfv, gtex, subset(pairs, sel_rgb), st, ka, u, wv, modes, c, texels)
+        _rgb_pairs(t, fv, tex, gfv, gtex, subset(pairs, sel_rgb), dr.gather(t.UInt32, code, sel_rgb), st, ka, u, wv,
+                   modes, c, texels)  # fmt: skip
     return tuple(x for x in (gfv, gtex) if x is not None)
 
 
@@ -113,12 +115,12 @@ def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Di
     widths = (dr.width(st.pairs.bf),) + ((n_rgb,) if n_rgb else ()) + ((n_alpha,) if n_alpha else ())
     hw = settings.height * settings.width
     static = (t, P.modes_of(settings), n_pixels, hw, texels, dr.width(fv), dr.width(tex), want_fv, want_tex)
-    out = list(run(_backward_phase, static, fv, tex, st.pairs, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
+    out = list(run(_backward_phase, static, fv, tex, st.pairs, st.code, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
                    st.rgb, g, c, dims, widths=widths))  # fmt: skip
     return (out.pop(0) if want_fv else None), (out.pop(0) if want_tex else None)
 
 
-def _alpha_backward_phase(static, fv, pairs: PairArrays, sel, acc, g, c: Consts, dims: Dims):
+def _alpha_backward_phase(static, fv, pairs: PairArrays, code, sel, acc, g, c: Consts, dims: Dims):
     """The alpha-only backward as a frozen phase: (grad of fv,) from g, the flat (B, 1, H, W)
     alpha gradient, over the kept pairs ``sel``: coverage terms only (``_alpha_pairs``)."""
     t, modes, n_pixels, n_fv = static
@@ -126,7 +128,7 @@ def _alpha_backward_phase(static, fv, pairs: PairArrays, sel, acc, g, c: Consts,
     dr.make_opaque(gfv)
     ka = alpha_factor(g, P.crop(t, acc, n_pixels), modes, dims.n_faces_f)
     dr.eval(ka)
-    _alpha_pairs(t, fv, gfv, subset(pairs, sel), ka, modes, c)
+    _alpha_pairs(t, fv, gfv, subset(pairs, sel), dr.gather(t.UInt32, code, sel), ka, modes, c)
     return (gfv,)
 
 
@@ -137,7 +139,7 @@ def alpha_backward(t, fv, st: P.AlphaState, g, settings, c: Consts, dims: Dims, 
         return dr.zeros(t.Float, dr.width(fv))
     widths = (dr.width(st.pairs.bf), dr.width(st.sel))
     static = (t, P.modes_of(settings), n_pixels, dr.width(fv))
-    (gfv,) = run(_alpha_backward_phase, static, fv, st.pairs, st.sel, st.acc, g, c, dims, widths=widths)
+    (gfv,) = run(_alpha_backward_phase, static, fv, st.pairs, st.code, st.sel, st.acc, g, c, dims, widths=widths)
     return gfv
 
 
@@ -145,33 +147,31 @@ def _corners(t, fv, base):
     return [[dr.gather(t.Float, fv, base + (3 * k + j)) for j in range(3)] for k in range(3)]
 
 
-def _coverage(x0, y0, x1, y1, x2, y2, px, py, c):
-    """Barycentrics, inside, d2 and the backward of d2 -> (area, area_c, w, inside, d2, d2_bwd)."""
-    area, area_c, (w0, w1, w2) = T.barycentrics(x0, y0, x1, y1, x2, y2, px, py)
-    d01, b01 = T.segment(x0, y0, x1, y1, px, py)
-    d12, b12 = T.segment(x1, y1, x2, y2, px, py)
-    d20, b20 = T.segment(x2, y2, x0, y0, px, py)
-    m01 = dr.minimum(d01, d12)
-    d2 = dr.minimum(m01, d20)
-    inside = (w0 > 0) & (w1 > 0) & (w2 > 0)
+def _coverage(t, xs, ys, code, px, py):
+    """d2 and its backward from the one segment that gives it: the edge k of the pair's code
+    (pass 1's ``terms.nearest_edge``, the first smallest of the three), from corner k to corner
+    k + 1; the same formula on the same corners, so d2 is the forward's bit for bit. xs, ys: the
+    corners' x and y (3 each) -> (d2, d2_bwd); ``d2_bwd(g)`` = (gx0, gy0, gx1, gy1, gx2, gy2)."""
+    k = P.code_edge(code)
+    k1 = dr.select(k == 2, t.UInt32(0), k + 1)
+    d2, bwd = T.segment(T.corner(k, *xs), T.corner(k, *ys), T.corner(k1, *xs), T.corner(k1, *ys), px, py)
 
     def d2_bwd(g_d2):
-        """-> (gx0, gy0, gx1, gy1, gx2, gy2); the minimum routes to the first smallest edge."""
-        first01 = d01 <= d12
-        to01 = m01 <= d20
-        a01 = b01(dr.select(to01 & first01, g_d2, 0.0))
-        a12 = b12(dr.select(to01 & ~first01, g_d2, 0.0))
-        a20 = b20(dr.select(to01, 0.0, g_d2))
-        return (a01[0] + a20[2], a01[1] + a20[3], a01[2] + a12[0], a01[3] + a12[1], a12[2] + a20[0], a12[3] + a20[1])
+        gax, gay, gbx, gby = bwd(g_d2)
+        # corner j gets the first end's gradient of edge j and the second end's of edge j - 1
+        return tuple(dr.select(k == j, ga, 0.0) + dr.select(k1 == j, gb, 0.0)
+                     for j in range(3) for ga, gb in ((gax, gbx), (gay, gby)))  # fmt: skip
 
-    return area, area_c, (w0, w1, w2), inside, d2, d2_bwd
+    return d2, d2_bwd
 
 
-def _alpha_pairs(t, fv, gfv, p: PairArrays, ka, settings, c):
-    """Pairs kept for alpha only: g_a = ka softplus'(a) (prod) | ka D (1 - D) (sum) through a = +-d2/sigma."""
+def _alpha_pairs(t, fv, gfv, p: PairArrays, code, ka, settings, c):
+    """Pairs kept for alpha only (``code``: their pair codes): g_a = ka softplus'(a) (prod) |
+    ka D (1 - D) (sum) through a = +-d2/sigma."""
     base = p.bf * 9
     (x0, y0, _), (x1, y1, _), (x2, y2, _) = _corners(t, fv, base)
-    _, _, _, inside, d2, d2_bwd = _coverage(x0, y0, x1, y1, x2, y2, p.px, p.py, c)
+    d2, d2_bwd = _coverage(t, (x0, x1, x2), (y0, y1, y2), code, p.px, p.py)
+    inside = P.code_inside(code)
     a = dr.select(inside, d2, -d2) / c.sigma
     dd = 1.0 / (1.0 + dr.exp(-a))
     g_a = dr.gather(t.Float, ka, p.pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd * (1.0 - dd))
@@ -180,13 +180,16 @@ def _alpha_pairs(t, fv, gfv, p: PairArrays, ka, settings, c):
         P.add(gfv, g[k], base + off, True, SCATTER_MODE)
 
 
-def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, st, ka, u, wv, settings, c, texels):
-    """Pairs that reach RGB: alpha and the softmax through coverage, depth and colour."""
+def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, code, st, ka, u, wv, settings, c, texels):
+    """Pairs that reach RGB (``code``: their pair codes): alpha and the softmax through
+    coverage, depth and colour."""
     F = t.Float
     bf, pixel, px, py = p.bf, p.pixel, p.px, p.py
     base = bf * 9
     (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = _corners(t, fv, base)
-    area, area_c, (w0, w1, w2), inside, d2, d2_bwd = _coverage(x0, y0, x1, y1, x2, y2, px, py, c)
+    area, area_c, (w0, w1, w2) = T.barycentrics(x0, y0, x1, y1, x2, y2, px, py)
+    d2, d2_bwd = _coverage(t, (x0, x1, x2), (y0, y1, y2), code, px, py)
+    inside = P.code_inside(code)
     inv_area = 1.0 / area_c
     a = dr.select(inside, d2, -d2) / c.sigma
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)

@@ -87,6 +87,41 @@ def _alpha_of(t: Types, acc, settings, n_faces_f):
     return dr.select(acc > 0, t.Float(1.0), 0.0)
 
 
+# A pair's code (UInt32, from pass 1): bits 0-1 its class (RGB: reaches RGB, ALPHA: kept for
+# alpha only, 0: skipped); in euclidean mode also bits 2-3 the edge of its d2
+# (``terms.nearest_edge``) and bit 4 the strict inside test, so that the backward recomputes that
+# one edge's segment and reuses the forward's inside test bit for bit. (A UInt32, not Bool
+# outputs: a Bool output makes the pass-1 kernel much slower.)
+RGB, ALPHA = 2, 1
+_EDGE_SHIFT, _INSIDE_BIT = 2, 16
+
+
+def pair_code(t: Types, terms: Terms, rgb: bool):
+    """Each pair's code (see above); ``rgb`` False: the class is ALPHA where kept (alpha only)."""
+    one = t.UInt32(ALPHA)
+    code = dr.select(terms.keep, one, 0)
+    if rgb:
+        code = dr.select(terms.rgb_ok, t.UInt32(RGB), code)
+    if terms.edge is not None:
+        code = code | (terms.edge << _EDGE_SHIFT) | dr.select(terms.inside, t.UInt32(_INSIDE_BIT), 0)
+    return code
+
+
+def code_class(code):
+    """RGB, ALPHA or 0 from a :func:`pair_code`."""
+    return code & 3
+
+
+def code_edge(code):
+    """The edge of d2 (UInt32 0, 1, 2) from a euclidean :func:`pair_code`."""
+    return (code >> _EDGE_SHIFT) & 3
+
+
+def code_inside(code):
+    """The strict inside test (Bool) from a euclidean :func:`pair_code`."""
+    return (code & _INSIDE_BIT) != 0
+
+
 def _softmax_shift(t: Types, terms: Terms, d, pairs: PairArrays, c: Consts, settings, n_pixels: int, texels: int,
                    keep_terms: bool):  # fmt: skip
     """Pass 1's softmax part: the shift target (a per-pixel max of z~), each pair's code (2
@@ -96,7 +131,7 @@ def _softmax_shift(t: Types, terms: Terms, d, pairs: PairArrays, c: Consts, sett
     zt = (c.far - terms.zp) / c.depth_range
     (shift,) = _targets(t, n_pixels, 1, settings.bg_eps)  # a memset: no kernel per value
     dr.scatter_reduce(dr.ReduceOp.Max, shift, dr.detach(zt), pairs.pixel, terms.rgb_ok, mode=PIXEL_MODE)
-    code = dr.select(terms.rgb_ok, t.UInt32(2), dr.select(terms.keep, t.UInt32(1), t.UInt32(0)))
+    code = pair_code(t, terms, True)
     kept = []
     if keep_terms:
         kept = [dr.detach(d), dr.detach(zt)]
@@ -172,7 +207,7 @@ def rasterize(t: Types, fv, tex, pairs: PairArrays, settings, c: Consts, n_pixel
         # only the pairs that reach RGB (about half of them on a closed mesh: back faces drop out),
         # recomputed from the face arrays so that AD sees a second, smaller graph
         sums = _targets(t, n_pixels, 4)
-        sel = dr.compress(code == 2)
+        sel = dr.compress(code_class(code) == RGB)
         if dr.width(sel) > 0 and kept:
             _softmax_sums_kept(t, tex, pairs, kept, sel, shift, sums, c, settings)
         elif dr.width(sel) > 0:
@@ -251,6 +286,7 @@ class PixelState:
     rgb: tuple
     sel_rgb: object  # indices of the pairs that reach RGB
     sel_alpha: object  # indices of the pairs kept for alpha only
+    code: object  # each pair's pair_code
 
 
 def _pass1_phase(static, fv, tex, cand: Candidates, c: Consts, dims: Dims):
@@ -264,9 +300,10 @@ def _pass1_phase(static, fv, tex, cand: Candidates, c: Consts, dims: Dims):
     _alpha_sum(t, acc, terms, d, pairs.pixel, modes)
     shift, code, kept = _softmax_shift(t, terms, d, pairs, c, modes, n_pixels, texels, True)
     eval_with_pairs(pairs, acc, shift, code, *kept)
-    masks = (code == 2, code == 1) if want_alpha else (code == 2,)
+    cls = code_class(code)
+    masks = (cls == RGB, cls == ALPHA) if want_alpha else (cls == RGB,)
     dr.eval(*masks)  # one kernel for both
-    return pairs, acc, shift, tuple(kept), masks
+    return pairs, acc, shift, tuple(kept), code, masks
 
 
 def _pass2_phase(static, tex, pairs: PairArrays, kept, sel, acc, shift, c: Consts, dims: Dims):
@@ -294,11 +331,11 @@ def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pix
     if cand is None:
         hw = settings.height * settings.width
         packed = pack(t, background(t, settings, n_pixels), dims, n_pixels, hw)
-        return packed, (PixelState(None, None, None, None, (), None, None) if want_state else None)
+        return packed, (PixelState(None, None, None, None, (), None, None, None) if want_state else None)
     modes = modes_of(settings)
     n_kept = dr.width(cand.kept)
     widths = (n_bf, dr.width(cand.face1), n_kept)
-    pairs, acc, shift, kept, masks = run(_pass1_phase, (t, modes, n_bf < 2**24, n_pixels, texels, want_state),
+    pairs, acc, shift, kept, code, masks = run(_pass1_phase, (t, modes, n_bf < 2**24, n_pixels, texels, want_state),
                                          fv, tex, cand, c, dims, widths=widths)  # fmt: skip
     sel_rgb = dr.compress(masks[0])
     sel_alpha = dr.compress(masks[1]) if want_state else None
@@ -308,7 +345,7 @@ def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pix
     if not want_state:
         return out[0], None
     packed, s0, rgb = out
-    return packed, PixelState(pairs, acc, shift, s0, rgb, sel_rgb, sel_alpha)
+    return packed, PixelState(pairs, acc, shift, s0, rgb, sel_rgb, sel_alpha, code)
 
 
 # Alpha only (channels="alpha") ------------------------------------------------------------------
@@ -321,6 +358,7 @@ class AlphaState:
     pairs: PairArrays | None  # None: no pair
     acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see _padded)
     sel: object  # indices of the kept pairs (those that reach alpha)
+    code: object  # each pair's pair_code (class ALPHA where kept)
 
 
 def _alpha_sums(t: Types, fv, pairs: PairArrays, settings, c: Consts, n_pixels: int):
@@ -346,15 +384,15 @@ def _alpha_phase(static, fv, cand: Candidates, c: Consts, dims: Dims):
     t, modes, small, n_pixels, want_state = static
     pairs = pairs_of(t, cand, c, dims, small)
     acc, terms = _alpha_sums(t, fv, pairs, modes, c, n_pixels)
-    code = dr.select(terms.keep, t.UInt32(1), t.UInt32(0))  # (a Bool output slows the kernel, as in pass 1)
+    code = pair_code(t, terms, False)
     eval_with_pairs(pairs, acc, *([code] if want_state else []))
     out = _alpha_of(t, crop(t, acc, n_pixels), modes, dims.n_faces_f)
     if not want_state:
         dr.eval(out)
         return (out,)
-    mask = code == 1
+    mask = code_class(code) == ALPHA
     dr.eval(out, mask)
-    return out, pairs, acc, mask
+    return out, pairs, acc, code, mask
 
 
 def forward_alpha(t: Types, fv, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, want_state: bool):
@@ -363,14 +401,14 @@ def forward_alpha(t: Types, fv, settings, c: Consts, dims: Dims, n_bf: int, n_pi
     test, the alpha pass), a readback and two compresses (three with ``want_state``)."""
     cand = find_pairs(t, fv, c, dims, n_bf, cull=settings.dist_mode == "euclidean")
     if cand is None:
-        return dr.zeros(t.Float, n_pixels), (AlphaState(None, None, None) if want_state else None)
+        return dr.zeros(t.Float, n_pixels), (AlphaState(None, None, None, None) if want_state else None)
     widths = (n_bf, dr.width(cand.face1), dr.width(cand.kept))
     out = run(_alpha_phase, (t, modes_of(settings), n_bf < 2**24, n_pixels, want_state), fv, cand, c, dims,
               widths=widths)  # fmt: skip
     if not want_state:
         return out[0], None
-    image, pairs, acc, mask = out
-    return image, AlphaState(pairs, acc, dr.compress(mask))
+    image, pairs, acc, code, mask = out
+    return image, AlphaState(pairs, acc, dr.compress(mask), code)
 
 
 def zbuffer(t: Types, terms: Terms, pairs: PairArrays, n_pixels: int, extra=None):

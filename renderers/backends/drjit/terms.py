@@ -22,6 +22,10 @@ class Terms:
     a: object  # sigmoid argument (0 where not kept, so that no inf/NaN reaches AD)
     keep: object
     inside01: object
+    # euclidean mode only (else None): the edge whose segment gives d2 (UInt32 k: corner k to
+    # k + 1, the tie rule of ``renderers.constants``) and the strict inside test (w > 0)
+    edge: object
+    inside: object
     # the RGB terms (steps 5, 6); None for alpha only (settings.channels == "alpha")
     zp: object
     wn: tuple | None
@@ -77,6 +81,18 @@ def segment(ax, ay, bx, by, px, py):
     return d2, bwd
 
 
+def nearest_edge(t: Types, d01, d12, d20):
+    """The edge (UInt32 0, 1, 2: segment 01, 12, 20) whose squared distance is d2 = min(d01,
+    d12, d20), the first smallest on a tie (as the nested ``dr.minimum`` of :func:`pair_terms`
+    passes its gradient)."""
+    return dr.select(dr.minimum(d01, d12) <= d20, dr.select(d01 <= d12, t.UInt32(0), t.UInt32(1)), t.UInt32(2))
+
+
+def corner(k, v0, v1, v2):
+    """Corner ``k`` (UInt32 0, 1, 2 per lane) of a face, from the three corners' values."""
+    return dr.select(k == 0, v0, dr.select(k == 1, v1, v2))
+
+
 def gather_face(t: Types, fv, bf):
     """The 9 coordinates of each pair's face from flat fv (B*F*9,), AD-attached: [[x,y,z] x 3]."""
     base = bf * 9
@@ -93,11 +109,12 @@ def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
     mode = settings.dist_mode
     # dr.minimum passes its gradient to its first argument on a tie: nested as here, that is the
     # tie rule of ``renderers.constants`` (the lowest-index edge, the lowest-index w)
+    edge = inside = None
     if mode == "euclidean":
-        d2 = dr.minimum(
-            dr.minimum(segment(x0, y0, x1, y1, px, py)[0], segment(x1, y1, x2, y2, px, py)[0]),
-            segment(x2, y2, x0, y0, px, py)[0],
-        )
+        xy = ((x0, y0), (x1, y1), (x2, y2))
+        d01, d12, d20 = (segment(*xy[k], *xy[(k + 1) % 3], px, py)[0] for k in range(3))
+        d2 = dr.minimum(dr.minimum(d01, d12), d20)
+        edge = nearest_edge(t, d01, d12, d20)
         inside = (w0 > 0) & (w1 > 0) & (w2 > 0)
         keep = inside | (d2 < c.thr)
         a = dr.select(inside, d2, -d2) / c.sigma
@@ -111,7 +128,7 @@ def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
         a = dr.zeros(t.Float, dr.width(w0))
     a = dr.select(keep, a, 0.0)
     if settings.channels == "alpha":
-        return Terms(a=a, keep=keep, inside01=inside01, zp=None, wn=None, rgb_ok=None)
+        return Terms(a=a, keep=keep, inside01=inside01, edge=edge, inside=inside, zp=None, wn=None, rgb_ok=None)
     wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
     wsum = dr.maximum(wc0 + wc1 + wc2, WSUM_EPS)
     wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
@@ -119,7 +136,7 @@ def pair_terms(t: Types, v, px, py, c: Consts, settings) -> Terms:
     rgb_ok = keep & (zp >= c.near) & (zp <= c.far)
     if not settings.double_sided:
         rgb_ok = rgb_ok & (area > 0)
-    return Terms(a=a, keep=keep, inside01=inside01, zp=zp, wn=wn, rgb_ok=rgb_ok)
+    return Terms(a=a, keep=keep, inside01=inside01, edge=edge, inside=inside, zp=zp, wn=wn, rgb_ok=rgb_ok)
 
 
 def coverage(t: Types, terms: Terms, settings):
