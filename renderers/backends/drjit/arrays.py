@@ -126,7 +126,6 @@ def _make_consts(t: Types, settings, texels: int) -> Consts:
 class Dims(NamedTuple):
     """Opaque scalars of one configuration's sizes (cached, see :func:`opaque`)."""
 
-    last_face: object  # UInt32 B*F - 1
     n_faces_i: object  # F as Int32, Float and UInt32
     n_faces_f: object
     n_faces_u: object
@@ -145,7 +144,6 @@ def dims_for(t: Types, n_bf: int, n_faces: int, height: int, width: int) -> Dims
 def _make_dims(t: Types, n_bf: int, n_faces: int, height: int, width: int) -> Dims:
     U, hw = t.UInt32, height * width
     return Dims(
-        last_face=opaque(U, n_bf - 1),
         n_faces_i=opaque(t.Int32, n_faces),
         n_faces_f=opaque(t.Float, float(n_faces)),
         n_faces_u=opaque(U, n_faces),

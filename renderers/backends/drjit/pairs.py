@@ -1,10 +1,12 @@
 """Pixel-face pair expansion of the "drjit" backend: from faces to the pairs that survive culling.
 
-Every (face, pixel of the face's conservative pixel box, as ``binning.face_pixel_ranges``) is one
-candidate lane, expanded in Dr.Jit (prefix sums, no torch ops); the exact grown-box test
-(``binning.in_grown_box``) is applied per lane and :func:`drjit.compress` keeps the survivors.
-Invariant: the pairs of one face are contiguous (face-major, then row-major), so scatter-adds
-into the face arrays reduce within SIMD packets.
+Each face's exact pixel box (the pixels whose centres pass the grown-box test,
+``binning.in_grown_box``: narrowed from the conservative box of ``binning.face_pixel_ranges``)
+is expanded in Dr.Jit (prefix sums, no torch ops, no compress) into one span per row, and each
+span into its pairs, one lane each. In euclidean mode a span leaves out the columns that are
+provably never kept (:func:`edge_columns`: a half-line per edge on each row), so no lane is
+spent on them. Invariant: the pairs of one face are contiguous (face-major, then row-major), so
+scatter-adds into the face arrays reduce within SIMD packets.
 """
 
 from __future__ import annotations
@@ -30,44 +32,67 @@ class PairArrays(NamedTuple):
 
 
 class Boxes(NamedTuple):
-    """Per face: lane count, first column / row and columns of its pixel box (Int32, and the
-    columns as Float), the grown box, and the inclusive prefix sum of the counts."""
+    """Per face: the number of rows of its exact pixel box (0 for none), its first row, its
+    first and last column (Int32), and the inclusive prefix sum of the row counts."""
 
     cnt: object
-    c0: object
     r0: object
-    ncol: object
-    ncol_f: object
-    xlo: object
-    xhi: object
-    ylo: object
-    yhi: object
+    c0: object
+    c1: object
+    incl: object
+
+
+class Spans(NamedTuple):
+    """Per row of a face's box (face-major, then top to bottom): the face, the row, the first
+    column of the row's pairs, their number and the inclusive prefix sum of the numbers. The
+    pairs of a span are the columns lo .. lo + cnt - 1 of its row."""
+
+    face: object
+    row: object
+    lo: object
+    cnt: object
     incl: object
 
 
 class Candidates(NamedTuple):
-    """What :func:`find_pairs` leaves for :func:`pairs_of`: the faces' boxes, their first lanes,
-    1 + each lane's face, and the indices of the lanes that passed the test."""
+    """What :func:`find_pairs` leaves for :func:`pairs_of`: the rows' spans and zeros, one per
+    pair (the owner marks :func:`pairs_of` scatters into)."""
 
-    bx: Boxes
-    offs: object
-    face1: object
-    kept: object
+    spans: Spans
+    marks: object
 
 
 def pixel_centre(t: Types, row, col, c: Consts):
     """px = (2c + 1 - W) / s, py = (H - 1 - 2r) / s, as binning.pixel_x / pixel_y (exact integers first)."""
-    px = (t.Float(t.Int32(col) * 2 + 1) - c.width) / c.scale
-    py = (c.height - t.Float(t.Int32(row) * 2 + 1)) / c.scale
-    return px, py
+    return pixel_x(t, col, c), pixel_y(t, row, c)
+
+
+def pixel_x(t: Types, col, c: Consts):
+    return (t.Float(t.Int32(col) * 2 + 1) - c.width) / c.scale
+
+
+def pixel_y(t: Types, row, c: Consts):
+    return (c.height - t.Float(t.Int32(row) * 2 + 1)) / c.scale
+
+
+def _narrow(t: Types, first, last, below_first, above_last):
+    """``first`` / ``last`` moved inwards past the indices that fail the exact test, at most two
+    steps each: the floor / ceil estimates they start from are at most one index too wide (and
+    never too narrow). ``below_first(i)``: index i fails on the low side; likewise above_last."""
+    for _ in range(2):
+        first = dr.select(below_first(first), first + 1, first)
+        last = dr.select(above_last(last), last - 1, last)
+    return first, last
 
 
 def _boxes_phase(static, fv, bf, c: Consts) -> Boxes:
-    """Each valid face's (all z > 0) conservative pixel box: floor / ceil of the grown box edges,
-    clamped to the image, as ``binning.face_pixel_ranges``. bf: the face ids 0 .. B*F-1 (an
+    """Each valid face's (all z > 0) exact pixel box: the columns and rows whose centres pass the
+    grown-box test (``binning.in_grown_box``), an interval of each since the centres are monotone
+    in the index. From the conservative floor / ceil box of ``binning.face_pixel_ranges``,
+    clamped to the image, narrowed by :func:`_narrow`. bf: the face ids 0 .. B*F-1 (an
     evaluated array: the kernel's size follows it)."""
     (t,) = static
-    F, U, I = t.Float, t.UInt32, t.Int32
+    U, I = t.UInt32, t.Int32
     v = gather_face(t, fv, bf)
     xs, ys, zs = [v[k][0] for k in range(3)], [v[k][1] for k in range(3)], [v[k][2] for k in range(3)]
     xmin = dr.minimum(dr.minimum(xs[0], xs[1]), xs[2])
@@ -82,104 +107,123 @@ def _boxes_phase(static, fv, bf, c: Consts) -> Boxes:
     c1 = I(dr.clip(dr.ceil((xhi * c.scale + wm1) * 0.5), -1.0, wm1))
     r0 = I(dr.clip(dr.floor((hm1 - yhi * c.scale) * 0.5), 0.0, c.height))
     r1 = I(dr.clip(dr.ceil((hm1 - ylo * c.scale) * 0.5), -1.0, hm1))
-    ncol, nrow = c1 - c0 + 1, r1 - r0 + 1
-    nonempty = valid & (ncol > 0) & (nrow > 0)
-    count = U(dr.select(nonempty, ncol * nrow, 0))
-    ncol_f = F(ncol)
-    dr.eval(count, c0, r0, ncol, ncol_f, xlo, xhi, ylo, yhi)
-    return Boxes(count, c0, r0, ncol, ncol_f, xlo, xhi, ylo, yhi, cumsum(count, dr.width(bf)))
+    c0, c1 = _narrow(t, c0, c1, lambda i: pixel_x(t, i, c) < xlo, lambda i: pixel_x(t, i, c) > xhi)
+    r0, r1 = _narrow(t, r0, r1, lambda i: pixel_y(t, i, c) > yhi, lambda i: pixel_y(t, i, c) < ylo)  # y falls with r
+    nonempty = valid & (c1 >= c0) & (r1 >= r0)
+    count = U(dr.select(nonempty, r1 - r0 + 1, 0))
+    dr.eval(count, r0, c0, c1)
+    return Boxes(count, r0, c0, c1, cumsum(count, dr.width(bf)))
 
 
-def _lanes(t: Types, bx: Boxes, offs, lane, face1_l):
-    """(face, row, col) of candidate lanes, given 1 + each lane's face."""
-    F, U, I = t.Float, t.UInt32, t.Int32
-    face = face1_l - 1
-    local = I(lane - dr.gather(U, offs, face))
-    # local // ncol without integer division (scalarized on the CPU): a float estimate, corrected
-    nc = dr.maximum(dr.gather(I, bx.ncol, face), 1)  # >= 1 (tail lanes of a packet gather 0)
-    q = div_small(I, F, local, nc, dr.gather(F, bx.ncol_f, face))
-    row = dr.gather(I, bx.r0, face) + q
-    col = dr.gather(I, bx.c0, face) + (local - q * nc)
-    return face, row, col
+def owners(t: Types, cnt, incl, marks):
+    """Per lane L of the concatenated runs: its run k, the largest k with cnt[k] > 0 and
+    offs[k] <= L, where offs = incl - cnt are the runs' first lanes (run k owns lanes offs[k] ..
+    offs[k] + cnt[k] - 1) -> (k, offs). Every non-empty run writes its index at its first lane
+    (distinct lanes: a plain scatter, no atomics), then the inclusive prefix maximum of the marks
+    at L is k (the first non-empty run starts at lane 0). ``marks``: zeros, one per lane."""
+    offs = incl - cnt
+    dr.scatter(marks, dr.arange(t.UInt32, dr.width(cnt)), offs, cnt > 0)
+    dr.eval(marks, offs)
+    return dr.block_prefix_reduce(dr.ReduceOp.Max, marks, block_size=dr.width(marks), exclusive=False), offs
 
 
-# Relative margin of the euclidean pre-cull (:func:`beyond_an_edge`): a lane is culled only where its
-# squared distance to an edge's line is >= 1.01 thr, far past float32 rounding of either side.
-CULL_MARGIN = 1.01
+# Relative margin of the euclidean pre-cull (:func:`edge_columns`): columns are culled only where
+# their squared distance to an edge's line is >= CULL_MARGIN thr, far past float32 rounding of
+# either side (and of the column bounds: pass 1's keep needs d2 >= thr).
+CULL_MARGIN = 1.02
+
+
+def edge_columns(t: Types, x, y, py, c: Consts):
+    """Of the pixels on a row with centre y = py: the columns [lo, hi] (Int32, clipped to
+    [-1, W]) not provably culled in euclidean mode. A pixel is culled where it lies outside the
+    line of some edge k (its cross product n_k with the pixel of the opposite sign to the face's
+    area, so w_k < 0: not inside) at squared distance n_k^2 / |edge k|^2 >= CULL_MARGIN thr from
+    that line: the whole face lies on the other side, so its distance d2 >= thr too and
+    pair_terms' keep is False. On a row n_k is linear in px, so each edge culls a half-line of
+    columns; the bounds are rounded outwards. x, y: the face's three corners (per lane)."""
+    F, I = t.Float, t.Int32
+    area = cross(x[1] - x[0], y[1] - y[0], x[2] - x[0], y[2] - y[0])
+    sign = dr.select(area >= 0, 1.0, -1.0)  # barycentrics' clamped area: the sign of area, 0 as +
+    big = c.width + 1.0
+    lo, hi = dr.full(F, -1.0, dr.width(py)) - big, dr.full(F, 1.0, dr.width(py)) + big  # column units
+    empty = dr.zeros(t.Bool, dr.width(py))
+    for k in range(3):  # edge k: from corner k + 1 to corner k + 2, opposite corner k
+        i, j = (k + 1) % 3, (k + 2) % 3
+        ex, ey = x[j] - x[i], y[j] - y[i]
+        r = dr.sqrt(c.thr * CULL_MARGIN * (ex * ex + ey * ey))
+        # n_k = (py - y_i) ex - (px - x_i) ey: culled where sign * n_k <= -r, i.e. a u >= b for
+        # u = px - x_i, a = sign ey, b = r + sign (py - y_i) ex (r > 0: a zero-length edge culls nothing)
+        a = sign * ey
+        b = r + sign * (py - y[i]) * ex
+        bound = ((x[i] + b / dr.select(a == 0, 1.0, a)) * c.scale + (c.width - 1.0)) * 0.5  # px -> column
+        active = r > 0
+        hi = dr.select(active & (a > 0), dr.minimum(hi, bound), hi)  # keep u < b / a
+        lo = dr.select(active & (a < 0), dr.maximum(lo, bound), lo)  # keep u > b / a
+        empty |= active & (a == 0) & (b <= 0)
+    lo = I(dr.clip(dr.ceil(lo), -1.0, c.width))
+    hi = I(dr.select(empty, -2.0, dr.clip(dr.floor(hi), -1.0, c.width)))
+    return lo, hi
 
 
 def beyond_an_edge(t: Types, fv, face, px, py, c: Consts):
-    """Lanes provably not kept in euclidean mode (Bool): outside the line of some edge k (its cross
-    product n_k with the pixel of the opposite sign to the face's area, so w_k < 0: not inside)
-    and at squared distance n_k^2 / |edge k|^2 >= CULL_MARGIN thr from that line. The whole face
-    lies on the other side of the line, so its distance d2 >= thr too: pair_terms' keep is False."""
+    """Lanes (pixel centres (px, py) of faces ``face``) that :func:`edge_columns` culls (Bool):
+    the per-pair view of the cull that :func:`find_pairs` applies per row."""
     x = [dr.gather(t.Float, fv, face * 9 + 3 * k) for k in range(3)]
     y = [dr.gather(t.Float, fv, face * 9 + 3 * k + 1) for k in range(3)]
-    area = cross(x[1] - x[0], y[1] - y[0], x[2] - x[0], y[2] - y[0])
-    sign = dr.select(area >= 0, 1.0, -1.0)  # barycentrics' clamped area: the sign of area, 0 as +
-    limit = c.thr * CULL_MARGIN
-    out = dr.zeros(t.Bool, dr.width(px))
-    for k in range(3):  # edge k: from corner k + 1 to corner k + 2, opposite corner k
-        i, j = (k + 1) % 3, (k + 2) % 3
-        n = cross(x[i] - px, y[i] - py, x[j] - px, y[j] - py)
-        ex, ey = x[j] - x[i], y[j] - y[i]
-        out |= (n * sign < 0) & (n * n >= limit * (ex * ex + ey * ey))
-    return out
+    lo, hi = edge_columns(t, x, y, py, c)
+    col = t.Int32(dr.round((px * c.scale + (c.width - 1.0)) * 0.5))
+    return (col < lo) | (col > hi)
 
 
-def _lane_test_phase(static, bx: Boxes, marks, fv, c: Consts, dims: Dims):
-    """The exact grown-box test (``binning.in_grown_box``) of every candidate lane -> (keep
-    mask, 1 + each lane's face, each face's first lane). ``marks``: zeros, one per lane. With
-    ``cull`` (euclidean mode) the lanes :func:`beyond_an_edge` are dropped too: they would
-    never be kept, so every pass sees the same kept pairs in the same order.
-
-    Lanes [offs[k], offs[k] + count[k]) belong to face k (offs: exclusive prefix sum). The
-    owner of lane L is the largest k with offs[k] <= L (it has count > 0): one mark at offs[k]
-    for every face k with offs[k] < total (several at one lane where faces without lanes precede
-    it), then the inclusive prefix sum of the marks at L is that k plus one."""
+def _rows_phase(static, bx: Boxes, marks, fv, c: Consts, dims: Dims) -> Spans:
+    """The span of every row of every face's exact box: all its columns, or with ``cull``
+    (euclidean mode) those that :func:`edge_columns` keeps. ``marks``: zeros, one per row."""
     t, cull = static
-    F, U = t.Float, t.UInt32
-    offs = bx.incl - bx.cnt
-    last = dr.gather(U, bx.incl, dims.last_face)  # = total, without a literal of it in the kernel
-    dr.scatter_add(marks, U(1), offs, offs < last, mode=dr.ReduceMode.Direct)
-    dr.eval(marks, offs)
-    n = dr.width(marks)  # (only as the size of the prefix sum and the lane counter)
-    face1 = cumsum(marks, n)
-    face, row, col = _lanes(t, bx, offs, dr.arange(U, n), face1)
-    px, py = pixel_centre(t, row, col, c)
-    keep = (
-        (px >= dr.gather(F, bx.xlo, face)) & (px <= dr.gather(F, bx.xhi, face))
-        & (py >= dr.gather(F, bx.ylo, face)) & (py <= dr.gather(F, bx.yhi, face))
-    )
+    I = t.Int32
+    face, offs = owners(t, bx.cnt, bx.incl, marks)
+    row = dr.gather(I, bx.r0, face) + I(dr.arange(t.UInt32, dr.width(marks)) - dr.gather(t.UInt32, offs, face))
+    lo, hi = dr.gather(I, bx.c0, face), dr.gather(I, bx.c1, face)
     if cull:
-        keep &= ~beyond_an_edge(t, fv, face, px, py, c)
-    return keep, face1, offs
+        x = [dr.gather(t.Float, fv, face * 9 + 3 * k) for k in range(3)]
+        y = [dr.gather(t.Float, fv, face * 9 + 3 * k + 1) for k in range(3)]
+        elo, ehi = edge_columns(t, x, y, pixel_y(t, row, c), c)
+        lo, hi = dr.maximum(lo, elo), dr.minimum(hi, ehi)
+    cnt = t.UInt32(dr.maximum(hi - lo + 1, 0))
+    dr.eval(face, row, lo, cnt)
+    return Spans(face, row, lo, cnt, cumsum(cnt, dr.width(marks)))
 
 
 def find_pairs(t: Types, fv, c: Consts, dims: Dims, n_bf: int, cull: bool = False) -> Candidates | None:
     """Pixel-face pairs passing the exact grown-box test, expanded per face in Dr.Jit (no tiles):
-    each face gets one lane per pixel of its conservative pixel box, and the lanes that pass are
-    kept. Two phases, a readback of the number of lanes and a compress. fv: flat (B*F*9,)
-    detached face vertices. ``cull`` (only for ``dist_mode="euclidean"``): also drop the lanes
-    that are provably never kept (:func:`beyond_an_edge`). None when no pair survives."""
+    each face's exact pixel box, one span per row of it; with ``cull`` (only for
+    ``dist_mode="euclidean"``) each span leaves out the columns provably never kept
+    (:func:`edge_columns`). Two phases and two readbacks (the numbers of rows and of pairs),
+    no compress. fv: flat (B*F*9,) detached face vertices. None when no pair survives."""
     bx = run(_boxes_phase, (t,), fv, face_ids(t, n_bf), c, widths=(n_bf,))
-    total = int(bx.incl[n_bf - 1])
-    if total == 0:
+    n_rows = int(bx.incl[n_bf - 1])
+    if n_rows == 0:
         return None
-    marks = dr.zeros(t.UInt32, total)
+    marks = dr.zeros(t.UInt32, n_rows)
     dr.make_opaque(marks)
-    keep, face1, offs = run(_lane_test_phase, (t, cull), bx, marks, fv, c, dims, widths=(n_bf, total))
-    kept = dr.compress(keep)
-    if dr.width(kept) == 0:
+    spans = run(_rows_phase, (t, cull), bx, marks, fv, c, dims, widths=(n_bf, n_rows))
+    n_pairs = int(spans.incl[n_rows - 1])
+    if n_pairs == 0:
         return None
-    return Candidates(bx, offs, face1, kept)
+    marks = dr.zeros(t.UInt32, n_pairs)
+    dr.make_opaque(marks)
+    return Candidates(spans, marks)
 
 
 def pairs_of(t: Types, cand: Candidates, c: Consts, dims: Dims, small: bool) -> PairArrays:
-    """The pairs of the kept lanes, face-major ((b, f, r, c) order, one face contiguous),
-    unevaluated: the first kernel over the pairs computes them (see :func:`eval_with_pairs`)."""
+    """The pairs of the spans, face-major ((b, f, r, c) order, one face contiguous), unevaluated:
+    the first kernel over the pairs computes them (see :func:`eval_with_pairs`). Runs the owner
+    scatter and prefix sum over ``cand.marks`` first (two small kernels)."""
     F, U, I = t.Float, t.UInt32, t.Int32
-    face, row, col = _lanes(t, cand.bx, cand.offs, cand.kept, dr.gather(U, cand.face1, cand.kept))
+    sp = cand.spans
+    k, offs = owners(t, sp.cnt, sp.incl, cand.marks)
+    face = dr.gather(U, sp.face, k)
+    row = dr.gather(I, sp.row, k)
+    col = dr.gather(I, sp.lo, k) + I(dr.arange(U, dr.width(cand.marks)) - dr.gather(U, offs, k))
     px, py = pixel_centre(t, row, col, c)
     if small:  # B*F < 2**24
         batch = U(div_small(I, F, I(face), dims.n_faces_i, dims.n_faces_f))

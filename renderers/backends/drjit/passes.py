@@ -325,16 +325,16 @@ def _pass2_phase(static, tex, pairs: PairArrays, kept, sel, acc, shift, c: Const
 def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, texels: int,
             want_state: bool):  # fmt: skip
     """The common modes without AD: (packed (B, 4, H, W) rgba, :class:`PixelState` or None).
-    fv, tex: flat arrays without gradients. Four frozen phases (boxes, lane test, pass 1,
-    pass 2) between a readback and the three compresses."""
+    fv, tex: flat arrays without gradients. Four frozen phases (boxes, row spans, pass 1,
+    pass 2) between the two readbacks of find_pairs and the two compresses."""
     cand = find_pairs(t, fv, c, dims, n_bf, cull=settings.dist_mode == "euclidean")
     if cand is None:
         hw = settings.height * settings.width
         packed = pack(t, background(t, settings, n_pixels), dims, n_pixels, hw)
         return packed, (PixelState(None, None, None, None, (), None, None, None) if want_state else None)
     modes = modes_of(settings)
-    n_kept = dr.width(cand.kept)
-    widths = (n_bf, dr.width(cand.face1), n_kept)
+    n_kept = dr.width(cand.marks)
+    widths = (dr.width(cand.spans.cnt), n_kept)
     pairs, acc, shift, kept, code, masks = run(_pass1_phase, (t, modes, n_bf < 2**24, n_pixels, texels, want_state),
                                          fv, tex, cand, c, dims, widths=widths)  # fmt: skip
     sel_rgb = dr.compress(masks[0])
@@ -397,12 +397,12 @@ def _alpha_phase(static, fv, cand: Candidates, c: Consts, dims: Dims):
 
 def forward_alpha(t: Types, fv, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, want_state: bool):
     """Alpha only, the modes of ``backward.supported_alpha`` without AD: (alpha (B*H*W,), i.e. the
-    (B, 1, H, W) image, and an :class:`AlphaState` or None). Three frozen phases (boxes, lane
-    test, the alpha pass), a readback and two compresses (three with ``want_state``)."""
+    (B, 1, H, W) image, and an :class:`AlphaState` or None). Three frozen phases (boxes, row
+    spans, the alpha pass), two readbacks and (with ``want_state``) a compress."""
     cand = find_pairs(t, fv, c, dims, n_bf, cull=settings.dist_mode == "euclidean")
     if cand is None:
         return dr.zeros(t.Float, n_pixels), (AlphaState(None, None, None, None) if want_state else None)
-    widths = (n_bf, dr.width(cand.face1), dr.width(cand.kept))
+    widths = (dr.width(cand.spans.cnt), dr.width(cand.marks))
     out = run(_alpha_phase, (t, modes_of(settings), n_bf < 2**24, n_pixels, want_state), fv, cand, c, dims,
               widths=widths)  # fmt: skip
     if not want_state:
