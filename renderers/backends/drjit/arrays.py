@@ -21,6 +21,7 @@ import drjit as dr
 # one face are contiguous). (The LLVM default for small targets, ReduceMode.Expand, evaluates
 # every scatter in a kernel of its own.)
 SCATTER_MODE = dr.ReduceMode.Local
+
 # Per-pixel targets of the forward passes: one private copy of the target per thread, merged
 # afterwards (no atomics; pairs of one face hit distinct pixels, so Local has nothing to reduce).
 PIXEL_MODE = dr.ReduceMode.Expand
@@ -43,6 +44,25 @@ def types_for(device_type: str, float64: bool) -> Types:
     else:
         import drjit.llvm.ad as m
     return Types(m.Float64 if float64 else m.Float, m.UInt32, m.Int32, m.Bool)
+
+
+def face_mode(t: Types):
+    """The reduce mode of the backward's scatter-adds into per-face gradients (corners; vertex
+    colours): on LLVM ``ReduceMode.Expand`` (one private copy of these small arrays per thread,
+    merged afterwards: no atomics, where ``Local`` issues one per distinct face of a packet),
+    elsewhere ``SCATTER_MODE`` (Expand means Auto there). Expand bakes the target's size into the
+    kernel: such targets are padded (:func:`padded`)."""
+    return dr.ReduceMode.Expand if dr.backend_v(t.Float) == dr.JitBackend.LLVM else SCATTER_MODE
+
+
+def padded(n: int, base: int = 2) -> int:
+    """The allocated size of an n-entry scatter target in ReduceMode.Expand, which bakes the
+    target size into the kernel: the smallest power of ``base`` (2 or 4) >= n, so that a new
+    size makes a new kernel only once per size class. The first n entries are the array."""
+    size = 1
+    while size < n:
+        size *= base
+    return size
 
 
 # Opaque scalars are evaluated arrays of one entry: on CUDA each is an allocation and a

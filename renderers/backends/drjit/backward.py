@@ -27,7 +27,9 @@ rule by hand:
     (``passes.pair_code``): only that edge's segment is recomputed here, bit for bit the forward's.
 
 The 9 corner gradients (and 3 texel / 9 corner-colour gradients) of each pair are scatter-added
-into the face arrays; pairs are face-major, so ``ReduceMode.Local`` pre-reduces within packets.
+into the face arrays: on LLVM the corner and corner-colour ones into per-thread copies
+(``arrays.face_mode``), else and for texels with ``ReduceMode.Local``, which pre-reduces within
+packets (pairs are face-major).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import drjit as dr
 from ...constants import AREA_EPS, WSUM_EPS, ZINV_EPS
 from . import passes as P
 from . import terms as T
-from .arrays import SCATTER_MODE, Consts, Dims
+from .arrays import SCATTER_MODE, Consts, Dims, face_mode, padded
 from .freeze import run
 from .pairs import PairArrays, subset
 
@@ -81,12 +83,14 @@ def _backward_phase(static, fv, tex, pairs: PairArrays, code, sel_rgb, sel_alpha
     passed in would be copied on every replay (Dr.Jit copies a scatter target that is also
     referenced elsewhere)."""
     t, modes, n_pixels, hw, texels, n_fv, n_tex, want_fv, want_tex = static
-    F = t.Float
-    gfv = dr.zeros(F, n_fv) if want_fv else None
-    gtex = dr.zeros(F, n_tex) if want_tex else None
+    gfv = _face_target(t, n_fv) if want_fv else None
+    if want_tex:  # vertex colours are per face; surface texels keep SCATTER_MODE (see arrays.face_mode)
+        gtex = _face_target(t, n_tex) if modes.texture_type == "vertex" else dr.zeros(t.Float, n_tex)
+    else:
+        gtex = None
     dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
     base = P.plane_index(t, dims, n_pixels, hw)
-    grads = [dr.gather(F, g, base + dims.planes[k - 1] if k else base) for k in range(4)]
+    grads = [dr.gather(t.Float, g, base + dims.planes[k - 1] if k else base) for k in range(4)]
     st = P.PixelState(pairs, P.crop(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha, code)
     ka, u, wv = pixel_factors(t, st, grads, modes, dims.n_faces_f)
     if sel_alpha is not None:
@@ -101,7 +105,8 @@ def _backward_phase(static, fv, tex, pairs: PairArrays, code, sel_rgb, sel_alpha
 def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Dims, n_pixels: int,
                   texels: int, want_fv: bool, want_tex: bool):  # fmt: skip
     """(grad of fv (B*F*9,) or None, grad of tex or None) as flat Dr.Jit arrays, from the
-    forward's :class:`passes.PixelState` and g, the flat (B, 4, H, W) output gradient.
+    forward's :class:`passes.PixelState` and g, the flat (B, 4, H, W) output gradient. Each may
+    be padded (:func:`_face_target`): the gradient is its first B*F*9 (B*F*T*3) entries.
 
     Two pair kernels: the pairs that reach RGB (``st.sel_rgb``: the full chain) and those kept
     for alpha only (``st.sel_alpha``: coverage only, no depth / colour / barycentric terms). The
@@ -124,7 +129,7 @@ def _alpha_backward_phase(static, fv, pairs: PairArrays, code, sel, acc, g, c: C
     """The alpha-only backward as a frozen phase: (grad of fv,) from g, the flat (B, 1, H, W)
     alpha gradient, over the kept pairs ``sel``: coverage terms only (``_alpha_pairs``)."""
     t, modes, n_pixels, n_fv = static
-    gfv = dr.zeros(t.Float, n_fv)
+    gfv = _face_target(t, n_fv)
     dr.make_opaque(gfv)
     ka = alpha_factor(g, P.crop(t, acc, n_pixels), modes, dims.n_faces_f)
     dr.eval(ka)
@@ -134,13 +139,22 @@ def _alpha_backward_phase(static, fv, pairs: PairArrays, code, sel, acc, g, c: C
 
 def alpha_backward(t, fv, st: P.AlphaState, g, settings, c: Consts, dims: Dims, n_pixels: int):
     """grad of fv (B*F*9,) as a flat Dr.Jit array for ``channels="alpha"``, from the forward's
-    :class:`passes.AlphaState` and g, the flat (B, 1, H, W) alpha gradient: one pair kernel."""
+    :class:`passes.AlphaState` and g, the flat (B, 1, H, W) alpha gradient: one pair kernel. It
+    may be padded (:func:`_face_target`): the gradient is its first B*F*9 entries."""
     if st.pairs is None or dr.width(st.sel) == 0:
         return dr.zeros(t.Float, dr.width(fv))
     widths = (dr.width(st.pairs.bf), dr.width(st.sel))
     static = (t, P.modes_of(settings), n_pixels, dr.width(fv))
     (gfv,) = run(_alpha_backward_phase, static, fv, st.pairs, st.code, st.sel, st.acc, g, c, dims, widths=widths)
     return gfv
+
+
+def _face_target(t, n: int):
+    """Zeros for a per-face gradient of n entries, scattered into with ``arrays.face_mode``:
+    padded where that mode is Expand (``arrays.padded``, to a power of 4: a coarser class than
+    the per-pixel targets' powers of 2, so that a new batch size mostly reuses the kernels; the
+    targets are small), the first n entries being the gradient."""
+    return dr.zeros(t.Float, padded(n, 4) if face_mode(t) == dr.ReduceMode.Expand else n)
 
 
 def _corners(t, fv, base):
@@ -177,7 +191,7 @@ def _alpha_pairs(t, fv, gfv, p: PairArrays, code, ka, settings, c):
     g_a = dr.gather(t.Float, ka, p.pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd * (1.0 - dd))
     g = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
     for k, off in enumerate((0, 1, 3, 4, 6, 7)):
-        P.add(gfv, g[k], base + off, True, SCATTER_MODE)
+        P.add(gfv, g[k], base + off, True, face_mode(t))
 
 
 def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, code, st, ka, u, wv, settings, c, texels):
@@ -225,7 +239,7 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, code, st, ka, u, wv, settin
         if settings.texture_type == "vertex":
             for k in range(3):
                 for ch in range(3):
-                    P.add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), True, SCATTER_MODE)
+                    P.add(gtex, gcol[ch] * wn[k], base + (3 * k + ch), True, face_mode(t))
         else:
             for ch in range(3):
                 P.add(gtex, gcol[ch], tbase + ch, True, SCATTER_MODE)
@@ -272,4 +286,4 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, code, st, ka, u, wv, settin
     gy0 -= gc[2] * (x1 - px)
     g = (gx0, gy0, gz[0], gx1, gy1, gz[1], gx2, gy2, gz[2])
     for k in range(9):
-        P.add(gfv, g[k], base + k, True, SCATTER_MODE)
+        P.add(gfv, g[k], base + k, True, face_mode(t))

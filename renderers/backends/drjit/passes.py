@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import drjit as dr
 
-from .arrays import PIXEL_MODE, Consts, Dims, Types, div_small, opaque
+from .arrays import PIXEL_MODE, Consts, Dims, Types, div_small, opaque, padded
 from .freeze import run
 from .pairs import Candidates, PairArrays, eval_with_pairs, find_pairs, pairs_of
 from .terms import Terms, coverage, face_colour, gather_face, pair_terms, softplus, texel_base
@@ -38,12 +38,6 @@ def plane_index(t: Types, dims: Dims, n_pixels: int, hw: int):
     return lane + batch * dims.planes[2]
 
 
-def _padded(n: int) -> int:
-    """Per-pixel scatter targets are allocated with a power-of-two size: ReduceMode.Expand bakes
-    the target size into the kernel, so this bounds the kernels per pass to one per size class."""
-    return 1 << max(n - 1, 0).bit_length()
-
-
 def crop(t: Types, x, n: int):
     """The first n entries of a (padded) per-pixel array (a gather fused into its consumers)."""
     return x if dr.width(x) == n else dr.gather(type(x), x, dr.arange(t.UInt32, n))
@@ -54,7 +48,7 @@ def _targets(t: Types, n: int, count: int, value: float = 0.0, kind=None):
     scatter target *before* the scatters lets Dr.Jit fuse all scatters of one pass into one
     kernel; a target created between scatters would flush the queue and split it."""
     kind = kind or t.Float
-    n = _padded(n)
+    n = padded(n)
     out = [dr.full(kind, value, n) for _ in range(count)]
     dr.make_opaque(*out)
     return out
@@ -280,7 +274,7 @@ class PixelState:
     """What a forward pass of the common modes leaves for the hand-written backward."""
 
     pairs: PairArrays
-    acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see _padded)
+    acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see arrays.padded)
     shift: object  # softmax shift m (padded)
     s0: object  # softmax denominator (background included)
     rgb: tuple
@@ -356,7 +350,7 @@ class AlphaState:
     """What an alpha-only forward pass of the hand-written modes leaves for their backward."""
 
     pairs: PairArrays | None  # None: no pair
-    acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see _padded)
+    acc: object  # -sum softplus(a) (prod) or sum D (sum), padded (see arrays.padded)
     sel: object  # indices of the kept pairs (those that reach alpha)
     code: object  # each pair's pair_code (class ALPHA where kept)
 

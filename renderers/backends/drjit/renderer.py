@@ -21,6 +21,7 @@ per-call scalars are cached opaque arrays, and every entry from torch opens a ne
 from __future__ import annotations
 
 import contextlib
+import math
 
 import drjit as dr
 import torch
@@ -40,6 +41,12 @@ _UINT32_LIMIT = 2**32 - 1
 
 def _to_dr(kind, tensor: torch.Tensor):
     return kind(tensor.detach().contiguous().reshape(-1))
+
+
+def _head(x, shape) -> torch.Tensor:
+    """The first prod(shape) entries of the flat Dr.Jit array x as a tensor of that shape (a view:
+    the backward's gradients may be padded, see ``backward.pair_backward``)."""
+    return x.torch()[: math.prod(shape)].reshape(shape)
 
 
 def _sync_torch(device: torch.device) -> None:
@@ -207,8 +214,9 @@ class _Forward:
         _sync_drjit(self.device)
         # (a second backward through the same state is fine: nothing here is consumed). The
         # gradients are fresh arrays that only the returned tensors reference: no copy needed
-        gfv = gfv.torch().reshape(self.shape) if gfv is not None else None
-        gtex = gtex.torch().reshape(self.tex_shape) if gtex is not None else None
+        # (views of their first entries: they may be padded)
+        gfv = _head(gfv, self.shape) if gfv is not None else None
+        gtex = _head(gtex, self.tex_shape) if gtex is not None else None
         return gfv, gtex
 
 
@@ -273,7 +281,7 @@ class _AlphaForward:
                 gfv = dr.zeros(t.Float, dr.width(self.fv))
             dr.eval(gfv)
         _sync_drjit(self.device)
-        return gfv.torch().reshape(self.shape).clone()
+        return _head(gfv, self.shape).clone()
 
 
 class _RasterizeAlpha(torch.autograd.Function):
