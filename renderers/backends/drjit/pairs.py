@@ -55,11 +55,12 @@ class Spans(NamedTuple):
 
 
 class Candidates(NamedTuple):
-    """What :func:`find_pairs` leaves for :func:`pairs_of`: the rows' spans and zeros, one per
-    pair (the owner marks :func:`pairs_of` scatters into)."""
+    """What :func:`find_pairs` leaves for :func:`pairs_of`: the rows' spans, each pair's span
+    (evaluated, one per pair) and each span's first pair."""
 
     spans: Spans
-    marks: object
+    span: object
+    offs: object
 
 
 def pixel_centre(t: Types, row, col, c: Consts):
@@ -175,13 +176,13 @@ def beyond_an_edge(t: Types, fv, face, px, py, c: Consts):
     return (col < lo) | (col > hi)
 
 
-def _rows_phase(static, bx: Boxes, marks, fv, c: Consts, dims: Dims) -> Spans:
+def _rows_phase(static, bx: Boxes, face, offs, fv, c: Consts) -> Spans:
     """The span of every row of every face's exact box: all its columns, or with ``cull``
-    (euclidean mode) those that :func:`edge_columns` keeps. ``marks``: zeros, one per row."""
+    (euclidean mode) those that :func:`edge_columns` keeps. face, offs: each row's face and
+    each face's first row (:func:`owners`)."""
     t, cull = static
     I = t.Int32
-    face, offs = owners(t, bx.cnt, bx.incl, marks)
-    row = dr.gather(I, bx.r0, face) + I(dr.arange(t.UInt32, dr.width(marks)) - dr.gather(t.UInt32, offs, face))
+    row = dr.gather(I, bx.r0, face) + I(dr.arange(t.UInt32, dr.width(face)) - dr.gather(t.UInt32, offs, face))
     lo, hi = dr.gather(I, bx.c0, face), dr.gather(I, bx.c1, face)
     if cull:
         x = [dr.gather(t.Float, fv, face * 9 + 3 * k) for k in range(3)]
@@ -189,41 +190,40 @@ def _rows_phase(static, bx: Boxes, marks, fv, c: Consts, dims: Dims) -> Spans:
         elo, ehi = edge_columns(t, x, y, pixel_y(t, row, c), c)
         lo, hi = dr.maximum(lo, elo), dr.minimum(hi, ehi)
     cnt = t.UInt32(dr.maximum(hi - lo + 1, 0))
-    dr.eval(face, row, lo, cnt)
-    return Spans(face, row, lo, cnt, cumsum(cnt, dr.width(marks)))
+    dr.eval(row, lo, cnt)
+    return Spans(face, row, lo, cnt, cumsum(cnt, dr.width(face)))
 
 
-def find_pairs(t: Types, fv, c: Consts, dims: Dims, n_bf: int, cull: bool = False) -> Candidates | None:
+def find_pairs(t: Types, fv, c: Consts, n_bf: int, cull: bool = False) -> Candidates | None:
     """Pixel-face pairs passing the exact grown-box test, expanded per face in Dr.Jit (no tiles):
     each face's exact pixel box, one span per row of it; with ``cull`` (only for
     ``dist_mode="euclidean"``) each span leaves out the columns provably never kept
     (:func:`edge_columns`). Two phases and two readbacks (the numbers of rows and of pairs),
-    no compress. fv: flat (B*F*9,) detached face vertices. None when no pair survives."""
+    no compress; each row's face and each pair's span by :func:`owners`. fv: flat (B*F*9,) detached face vertices. None when no pair survives."""
     bx = run(_boxes_phase, (t,), fv, face_ids(t, n_bf), c, widths=(n_bf,))
     n_rows = int(bx.incl[n_bf - 1])
     if n_rows == 0:
         return None
-    marks = dr.zeros(t.UInt32, n_rows)
-    dr.make_opaque(marks)
-    spans = run(_rows_phase, (t, cull), bx, marks, fv, c, dims, widths=(n_bf, n_rows))
+    # each row's face and each pair's span, traced here rather than in a frozen phase: a scatter
+    # target that only this code holds is written in place (a frozen phase's input is copied first)
+    face, offs = owners(t, bx.cnt, bx.incl, dr.zeros(t.UInt32, n_rows))
+    spans = run(_rows_phase, (t, cull), bx, face, offs, fv, c, widths=(n_bf, n_rows))
     n_pairs = int(spans.incl[n_rows - 1])
     if n_pairs == 0:
         return None
-    marks = dr.zeros(t.UInt32, n_pairs)
-    dr.make_opaque(marks)
-    return Candidates(spans, marks)
+    span, offs = owners(t, spans.cnt, spans.incl, dr.zeros(t.UInt32, n_pairs))
+    dr.eval(span)
+    return Candidates(spans, span, offs)
 
 
 def pairs_of(t: Types, cand: Candidates, c: Consts, dims: Dims, small: bool) -> PairArrays:
     """The pairs of the spans, face-major ((b, f, r, c) order, one face contiguous), unevaluated:
-    the first kernel over the pairs computes them (see :func:`eval_with_pairs`). Runs the owner
-    scatter and prefix sum over ``cand.marks`` first (two small kernels)."""
+    the first kernel over the pairs computes them (see :func:`eval_with_pairs`)."""
     F, U, I = t.Float, t.UInt32, t.Int32
-    sp = cand.spans
-    k, offs = owners(t, sp.cnt, sp.incl, cand.marks)
+    sp, k = cand.spans, cand.span
     face = dr.gather(U, sp.face, k)
     row = dr.gather(I, sp.row, k)
-    col = dr.gather(I, sp.lo, k) + I(dr.arange(U, dr.width(cand.marks)) - dr.gather(U, offs, k))
+    col = dr.gather(I, sp.lo, k) + I(dr.arange(U, dr.width(k)) - dr.gather(U, cand.offs, k))
     px, py = pixel_centre(t, row, col, c)
     if small:  # B*F < 2**24
         batch = U(div_small(I, F, I(face), dims.n_faces_i, dims.n_faces_f))
@@ -236,7 +236,7 @@ def pairs_of(t: Types, cand: Candidates, c: Consts, dims: Dims, small: bool) -> 
 def face_box_pairs(t: Types, fv, c: Consts, n_bf: int, n_faces: int, height: int, width: int, cull: bool = False):
     """:func:`find_pairs` and :func:`pairs_of` (unevaluated) in one: :class:`PairArrays` or None."""
     dims = dims_for(t, n_bf, n_faces, height, width)
-    cand = find_pairs(t, fv, c, dims, n_bf, cull)
+    cand = find_pairs(t, fv, c, n_bf, cull)
     return None if cand is None else pairs_of(t, cand, c, dims, n_bf < 2**24)
 
 

@@ -321,13 +321,13 @@ def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pix
     """The common modes without AD: (packed (B, 4, H, W) rgba, :class:`PixelState` or None).
     fv, tex: flat arrays without gradients. Four frozen phases (boxes, row spans, pass 1,
     pass 2) between the two readbacks of find_pairs and the two compresses."""
-    cand = find_pairs(t, fv, c, dims, n_bf, cull=settings.dist_mode == "euclidean")
+    cand = find_pairs(t, fv, c, n_bf, cull=settings.dist_mode == "euclidean")
     if cand is None:
         hw = settings.height * settings.width
         packed = pack(t, background(t, settings, n_pixels), dims, n_pixels, hw)
         return packed, (PixelState(None, None, None, None, (), None, None, None) if want_state else None)
     modes = modes_of(settings)
-    n_kept = dr.width(cand.marks)
+    n_kept = dr.width(cand.span)
     widths = (dr.width(cand.spans.cnt), n_kept)
     pairs, acc, shift, kept, code, masks = run(_pass1_phase, (t, modes, n_bf < 2**24, n_pixels, texels, want_state),
                                          fv, tex, cand, c, dims, widths=widths)  # fmt: skip
@@ -393,10 +393,10 @@ def forward_alpha(t: Types, fv, settings, c: Consts, dims: Dims, n_bf: int, n_pi
     """Alpha only, the modes of ``backward.supported_alpha`` without AD: (alpha (B*H*W,), i.e. the
     (B, 1, H, W) image, and an :class:`AlphaState` or None). Three frozen phases (boxes, row
     spans, the alpha pass), two readbacks and (with ``want_state``) a compress."""
-    cand = find_pairs(t, fv, c, dims, n_bf, cull=settings.dist_mode == "euclidean")
+    cand = find_pairs(t, fv, c, n_bf, cull=settings.dist_mode == "euclidean")
     if cand is None:
         return dr.zeros(t.Float, n_pixels), (AlphaState(None, None, None, None) if want_state else None)
-    widths = (dr.width(cand.spans.cnt), dr.width(cand.marks))
+    widths = (dr.width(cand.spans.cnt), dr.width(cand.span))
     out = run(_alpha_phase, (t, modes_of(settings), n_bf < 2**24, n_pixels, want_state), fv, cand, c, dims,
               widths=widths)  # fmt: skip
     if not want_state:
