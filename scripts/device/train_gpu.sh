@@ -8,6 +8,14 @@
 # A later call while the machine is warm continues (the work folder /tmp/vmr_train survives ~30 s
 # between calls): STAGE1=... STAGE2=... bash scripts/device/train_gpu.sh install train pack (--resume).
 #
+# Stage 2 alone from a model file (vmr train --init-model): copy the fp16 model into .devcarry/
+# (git-ignored through .git/info/exclude; with the two shipped models untracked for the call, .whl
+# without davis2016 and one 29 MB model fit the 64 MiB tree) and carry .whl and .devcarry, e.g.
+#   BACKGROUND=synthetic BATCH=32 CATEGORY=quadruped bash scripts/device/train_gpu.sh install data
+#   CATEGORY=quadruped RUN=quadruped_cont CONFIG=base_lr3e-4_warm02 STAGE2=6000 TRAIN_TIMEOUT=400 \
+#     TRAIN_ARGS="--stages stage2 --init-model .devcarry/quadruped_stage2.pt" bash scripts/device/train_gpu.sh train packvariants
+# (the same seeds 100.. give the same collection as the run that made the model).
+#
 # Collections are written by NPROC processes in parallel, each its own folder and seed (training
 # reads them as one: --data a,b,c). Results: $OUT/{category}.stage{1,2}.model.pt (fp16), summary and
 # logs (the device tool returns at most 8 files).
