@@ -76,6 +76,18 @@ def pixel_y(t: Types, row, c: Consts):
     return (c.height - t.Float(t.Int32(row) * 2 + 1)) / c.scale
 
 
+def column_of(x, c: Consts):
+    """The inverse of :func:`pixel_x` in float column units: column c has centre x = (2c + 1 - W)
+    / s, so c = (x s + W - 1) / 2."""
+    return (x * c.scale + (c.width - 1.0)) * 0.5
+
+
+def _corners_xy(t: Types, fv, face):
+    """The x and y of each lane's face corners (3 each) from flat detached fv (B*F*9,)."""
+    v = gather_face(t, fv, face)
+    return [v[k][0] for k in range(3)], [v[k][1] for k in range(3)]
+
+
 def _narrow(t: Types, first, last, below_first, above_last):
     """``first`` / ``last`` moved inwards past the indices that fail the exact test, at most two
     steps each: the floor / ceil estimates they start from are at most one index too wide (and
@@ -102,10 +114,10 @@ def _boxes_phase(static, fv, bf, c: Consts) -> Boxes:
     ymax = dr.maximum(dr.maximum(ys[0], ys[1]), ys[2])
     valid = (zs[0] > 0) & (zs[1] > 0) & (zs[2] > 0)
     xlo, xhi, ylo, yhi = xmin - c.grow, xmax + c.grow, ymin - c.grow, ymax + c.grow
-    # column c has centre x = (2c + 1 - W)/s  <=>  c = (x s + W - 1)/2 ; row r: r = (H - 1 - y s)/2
+    # column_of inverts pixel_x; row r has centre y = (H - 1 - 2r)/s  <=>  r = (H - 1 - y s)/2
     wm1, hm1 = c.width - 1.0, c.height - 1.0
-    c0 = I(dr.clip(dr.floor((xlo * c.scale + wm1) * 0.5), 0.0, c.width))
-    c1 = I(dr.clip(dr.ceil((xhi * c.scale + wm1) * 0.5), -1.0, wm1))
+    c0 = I(dr.clip(dr.floor(column_of(xlo, c)), 0.0, c.width))
+    c1 = I(dr.clip(dr.ceil(column_of(xhi, c)), -1.0, wm1))
     r0 = I(dr.clip(dr.floor((hm1 - yhi * c.scale) * 0.5), 0.0, c.height))
     r1 = I(dr.clip(dr.ceil((hm1 - ylo * c.scale) * 0.5), -1.0, hm1))
     c0, c1 = _narrow(t, c0, c1, lambda i: pixel_x(t, i, c) < xlo, lambda i: pixel_x(t, i, c) > xhi)
@@ -156,7 +168,7 @@ def edge_columns(t: Types, x, y, py, c: Consts):
         # u = px - x_i, a = sign ey, b = r + sign (py - y_i) ex (r > 0: a zero-length edge culls nothing)
         a = sign * ey
         b = r + sign * (py - y[i]) * ex
-        bound = ((x[i] + b / dr.select(a == 0, 1.0, a)) * c.scale + (c.width - 1.0)) * 0.5  # px -> column
+        bound = column_of(x[i] + b / dr.select(a == 0, 1.0, a), c)
         active = r > 0
         hi = dr.select(active & (a > 0), dr.minimum(hi, bound), hi)  # keep u < b / a
         lo = dr.select(active & (a < 0), dr.maximum(lo, bound), lo)  # keep u > b / a
@@ -169,10 +181,9 @@ def edge_columns(t: Types, x, y, py, c: Consts):
 def beyond_an_edge(t: Types, fv, face, px, py, c: Consts):
     """Lanes (pixel centres (px, py) of faces ``face``) that :func:`edge_columns` culls (Bool):
     the per-pair view of the cull that :func:`find_pairs` applies per row."""
-    x = [dr.gather(t.Float, fv, face * 9 + 3 * k) for k in range(3)]
-    y = [dr.gather(t.Float, fv, face * 9 + 3 * k + 1) for k in range(3)]
+    x, y = _corners_xy(t, fv, face)
     lo, hi = edge_columns(t, x, y, py, c)
-    col = t.Int32(dr.round((px * c.scale + (c.width - 1.0)) * 0.5))
+    col = t.Int32(dr.round(column_of(px, c)))
     return (col < lo) | (col > hi)
 
 
@@ -185,8 +196,7 @@ def _rows_phase(static, bx: Boxes, face, offs, fv, c: Consts) -> Spans:
     row = dr.gather(I, bx.r0, face) + I(dr.arange(t.UInt32, dr.width(face)) - dr.gather(t.UInt32, offs, face))
     lo, hi = dr.gather(I, bx.c0, face), dr.gather(I, bx.c1, face)
     if cull:
-        x = [dr.gather(t.Float, fv, face * 9 + 3 * k) for k in range(3)]
-        y = [dr.gather(t.Float, fv, face * 9 + 3 * k + 1) for k in range(3)]
+        x, y = _corners_xy(t, fv, face)
         elo, ehi = edge_columns(t, x, y, pixel_y(t, row, c), c)
         lo, hi = dr.maximum(lo, elo), dr.minimum(hi, ehi)
     cnt = t.UInt32(dr.maximum(hi - lo + 1, 0))
