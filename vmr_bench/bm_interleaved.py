@@ -59,12 +59,12 @@ def _snapshot(name: str, rev: str, into: Path):
     return getattr(importlib.import_module(f"{spec.name}.{module}"), cls)()
 
 
-def _registered(name: str):
+def registered(name: str):
     """rasterize(fv, tex, settings) of the registered backend ``name`` (the working tree's code)."""
     return lambda fv, tex, settings: renderers.rasterize(fv, tex, settings, renderer=name)
 
 
-def _run(render, case: C.Case, fv: torch.Tensor, tex: torch.Tensor):
+def timed_call(render, case: C.Case, fv: torch.Tensor, tex: torch.Tensor):
     """One fwd + bwd of the benchmark loss -> (fwd s, bwd s, total s, rgba, d fv, d tex)."""
     fv.grad = tex.grad = None
     t0 = time.perf_counter()
@@ -96,7 +96,7 @@ def main(argv=None) -> int:
                 name, rev = v.split("@", 1)
                 renders[v] = _snapshot(name, rev, Path(tmp) / rev.replace("/", "_")).rasterize
             else:
-                renders[v] = _registered(v)
+                renders[v] = registered(v)
         print(f"# bm_interleaved: {' '.join(sys.argv[1:]) if argv is None else ' '.join(argv)}")
         print(f"# load average at start {os.getloadavg()}, torch threads {torch.get_num_threads()}")
         print("| case | variant | fwd ms | bwd ms | fwd+bwd ms | ratio | max diff (rgba, d fv, d tex) |")
@@ -107,11 +107,11 @@ def main(argv=None) -> int:
             tex = case.textures.detach().clone().requires_grad_(True)
             outs, times = {}, {v: [] for v in variants}
             for v in variants:  # first calls (compilation, caches) and one warm-up, untimed
-                outs[v] = _run(renders[v], case, fv, tex)[3:]
-                _run(renders[v], case, fv, tex)
+                outs[v] = timed_call(renders[v], case, fv, tex)[3:]
+                timed_call(renders[v], case, fv, tex)
             for i in range(a.repeats):
                 for v in variants if i % 2 == 0 else variants[::-1]:
-                    times[v].append(_run(renders[v], case, fv, tex)[:3])
+                    times[v].append(timed_call(renders[v], case, fv, tex)[:3])
             med = {v: torch.tensor(times[v], dtype=torch.float64).median(0).values * 1e3 for v in variants}
             base = variants[0]
             for v in variants:

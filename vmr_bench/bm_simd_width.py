@@ -29,7 +29,7 @@ import torch
 
 import renderers
 from vmr_bench import cases as C
-from vmr_bench.bm_interleaved import _registered, _run
+from vmr_bench.bm_interleaved import registered, timed_call
 from vmr_bench.timing import apply_run_options
 
 
@@ -63,20 +63,20 @@ def _time_one_width(case_names: list[str], width: int, repeats: int) -> list[dic
     cpu, features, _ = llvm_target(lib)
     set_llvm_width(lib, cpu, features, width)
     specs = {s.name: s for s in C.standard_specs()}
-    drjit, warp = _registered("drjit"), _registered("warp")
+    drjit, warp = registered("drjit"), registered("warp")
     rows = []
     for name in case_names:
         case = C.build(specs[name])
         fv = case.face_vertices.detach().clone().requires_grad_(True)
         tex = case.textures.detach().clone().requires_grad_(True)
-        out = _run(drjit, case, fv, tex)[3:]
-        _run(drjit, case, fv, tex)
-        _run(warp, case, fv, tex)
-        _run(warp, case, fv, tex)
+        out = timed_call(drjit, case, fv, tex)[3:]
+        timed_call(drjit, case, fv, tex)
+        timed_call(warp, case, fv, tex)
+        timed_call(warp, case, fv, tex)
         t_dj, t_wp = [], []
         for i in range(repeats):
             for f in (drjit, warp) if i % 2 == 0 else (warp, drjit):
-                (t_dj if f is drjit else t_wp).append(_run(f, case, fv, tex)[2])
+                (t_dj if f is drjit else t_wp).append(timed_call(f, case, fv, tex)[2])
         rows.append({"case": name, "width": width, "drjit_ms": float(torch.tensor(t_dj).median()) * 1e3,
                      "warp_ms": float(torch.tensor(t_wp).median()) * 1e3, "out": [t.numpy() for t in out]})  # fmt: skip
     return rows
