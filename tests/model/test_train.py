@@ -99,6 +99,10 @@ def test_phases_follow_the_paper():
     warm, full = p2
     assert not warm.flags.use_deform and warm.weights.arap == 0 and warm.weights.camera > 0
     assert full.flags.use_deform and full.weights.arap > 0 and full.weights.camera == 0 and full.keypoints == "map"
+    ablation = T.stage_phases(dataclasses.replace(cfg, stage2_keypoints="vertices"), "stage2")
+    assert [p.keypoints for p in ablation] == ["vertices", "vertices"]
+    with pytest.raises(ValueError, match="stage2_keypoints"):
+        T.TrainConfig(data="x", stage2_keypoints="nearest")
 
 
 def _params(model):

@@ -74,6 +74,7 @@ TEMPLATE_LR = 1e-3
 SELF_WEIGHTS = LossWeights(mask=3.0, texture=3.0, flow_dt=3.0, texture_cycle=0.5, laplacian=LAPLACIAN_WEIGHT,
                            deform=10.0, keypoint=0.0, arap=0.0, camera=0.0)  # fmt: skip
 SUPERVISIONS = ("keypoints", "self")
+STAGE2_KEYPOINTS = ("map", "vertices")
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,9 @@ class TrainConfig:
     (encoder, norm, uv_size, texels_per_side) must equal the run's.
     ``supervision``: "keypoints" (the chain above) or "self" (stage 1 alone with ``self_weights``,
     the template replaced by the mean prediction every ``template_update_epochs`` epochs, 0: never;
-    see the module docstring); ``self_template_gradient``: the self-supervised template is also
+    see the module docstring); ``stage2_keypoints``: where stage 2's full phase takes the 3-D
+    keypoints from, "map" (the canonical keypoint map, the paper's) or "vertices" (stage 1's
+    nearest template vertices, as in the warm-up; an ablation); ``self_template_gradient``: the self-supervised template is also
     trained by gradient (at ``template_lr``) between the swaps, as the keypoint chain's is (False:
     the swaps alone move it, UMR's rule; at toy scale that measured worse, ``docs/model_results.md``).
     """
@@ -126,6 +129,7 @@ class TrainConfig:
     template_update_epochs: int = 5
     mean_shape_images: int = 1000
     self_template_gradient: bool = True
+    stage2_keypoints: str = "map"
 
     def __post_init__(self):
         for name in ("batch_size", "save_every", "val_every", "val_images", "texels_per_side", "num_bases",
@@ -141,6 +145,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrainConfig.{name}={v!r}: expected a number in [0, 1]")
+        if self.stage2_keypoints not in STAGE2_KEYPOINTS:
+            raise ValueError(f"TrainConfig.stage2_keypoints={self.stage2_keypoints!r}: expected one of {STAGE2_KEYPOINTS}")
         if self.supervision not in SUPERVISIONS:
             raise ValueError(f"TrainConfig.supervision={self.supervision!r}: expected one of {SUPERVISIONS}")
         e = self.template_update_epochs
@@ -301,7 +307,7 @@ def stage_phases(cfg: TrainConfig, stage: str) -> list[Phase]:
     warm = dataclasses.replace(cfg.stage2_weights, arap=0.0)
     full = dataclasses.replace(cfg.stage2_weights, camera=0.0)
     return [p for p in (Phase("warmup", 0, w, StageFlags(use_deform=False), warm, "vertices"),
-                        Phase("full", w, n, StageFlags(), full, "map")) if p.end > p.start]  # fmt: skip
+                        Phase("full", w, n, StageFlags(), full, cfg.stage2_keypoints)) if p.end > p.start]  # fmt: skip
 
 
 def new_stage1_model(cfg: TrainConfig, start: dict) -> CategoryModel:
