@@ -12,7 +12,7 @@
 # (git-ignored through .git/info/exclude; with the two shipped models untracked for the call, .whl
 # without davis2016 and one 29 MB model fit the 64 MiB tree) and carry .whl and .devcarry, e.g.
 #   BACKGROUND=synthetic BATCH=32 CATEGORY=quadruped bash scripts/device/train_gpu.sh install data
-#   CATEGORY=quadruped RUN=quadruped_cont CONFIG=base_lr3e-4_warm02 STAGE2=6000 TRAIN_TIMEOUT=400 \
+#   CATEGORY=quadruped RUN=quadruped_cont CONFIG=stage2_lr1e-4_warm01 STAGE2=6000 TRAIN_TIMEOUT=400 \
 #     TRAIN_ARGS="--stages stage2 --init-model .devcarry/quadruped_stage2.pt" bash scripts/device/train_gpu.sh train packvariants
 # (the same seeds 100.. give the same collection as the run that made the model).
 # The self-supervised setting (no keypoints): TRAIN_ARGS="--supervision self --stages stage1" RUN=bird_self ... train.
