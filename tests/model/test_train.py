@@ -105,6 +105,15 @@ def test_phases_follow_the_paper():
         T.TrainConfig(data="x", stage2_keypoints="nearest")
 
 
+def test_stage2_lr_sets_the_network_rate_of_stage2_only():
+    cfg = T.TrainConfig(data="x", lr=3e-4)
+    assert T.stage_lr(cfg, "stage1") == T.stage_lr(cfg, "stage2") == 3e-4
+    cfg = dataclasses.replace(cfg, stage2_lr=1e-4)
+    assert T.stage_lr(cfg, "stage1") == 3e-4 and T.stage_lr(cfg, "stage2") == 1e-4
+    with pytest.raises(ValueError, match="stage2_lr"):
+        T.TrainConfig(data="x", stage2_lr=0.0)
+
+
 def _params(model):
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 

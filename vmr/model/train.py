@@ -92,7 +92,9 @@ class TrainConfig:
     the template replaced by the mean prediction every ``template_update_epochs`` epochs, 0: never;
     see the module docstring); ``stage2_keypoints``: where stage 2's full phase takes the 3-D
     keypoints from, "map" (the canonical keypoint map, the paper's) or "vertices" (stage 1's
-    nearest template vertices, as in the warm-up; an ablation); ``self_template_gradient``: the self-supervised template is also
+    nearest template vertices, as in the warm-up; an ablation); ``stage2_lr``: Adam's rate for the
+    network in stage 2 (None: ``lr``; a CPU continuation of the quadruped blew up ARAP at 3e-4 and
+    not at 1e-4, ``docs/model_results.md``); ``self_template_gradient``: the self-supervised template is also
     trained by gradient (at ``template_lr``) between the swaps, as the keypoint chain's is (False:
     the swaps alone move it, UMR's rule; at toy scale that measured worse, ``docs/model_results.md``).
     """
@@ -130,6 +132,7 @@ class TrainConfig:
     mean_shape_images: int = 1000
     self_template_gradient: bool = True
     stage2_keypoints: str = "map"
+    stage2_lr: float | None = None
 
     def __post_init__(self):
         for name in ("batch_size", "save_every", "val_every", "val_images", "texels_per_side", "num_bases",
@@ -156,7 +159,7 @@ class TrainConfig:
         if used:
             raise ValueError(f"TrainConfig.self_weights: the self-supervised setting has no keypoint, ARAP or "
                              f"camera loss, got {used}")  # fmt: skip
-        for name in ("lr", "template_lr"):
+        for name in ("lr", "template_lr") + (("stage2_lr",) if self.stage2_lr is not None else ()):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or not math.isfinite(v):
                 raise ValueError(f"TrainConfig.{name}={v!r}: expected a number > 0")
@@ -497,14 +500,20 @@ def _checkpoint(ctx: Context, stage: str, step: int, model: CategoryModel, optim
     return path
 
 
-def make_optimizer(model: CategoryModel, cfg: TrainConfig) -> torch.optim.Adam:
-    """Adam over every parameter: ``cfg.lr``, but ``cfg.template_lr`` for a learned template."""
+def stage_lr(cfg: TrainConfig, stage: str) -> float:
+    """The network's Adam rate in ``stage``: ``cfg.stage2_lr`` in stage 2 where set, else ``cfg.lr``."""
+    return cfg.stage2_lr if stage == "stage2" and cfg.stage2_lr is not None else cfg.lr
+
+
+def make_optimizer(model: CategoryModel, cfg: TrainConfig, stage: str = "stage1") -> torch.optim.Adam:
+    """Adam over every parameter: :func:`stage_lr`, but ``cfg.template_lr`` for a learned template."""
+    lr = stage_lr(cfg, stage)
     template = [] if model.template_half is None else [model.template_half]
     ids = {id(p) for p in template}
-    groups = [{"params": [p for p in model.parameters() if id(p) not in ids], "lr": cfg.lr}]
+    groups = [{"params": [p for p in model.parameters() if id(p) not in ids], "lr": lr}]
     if template:
         groups.append({"params": template, "lr": cfg.template_lr})
-    return torch.optim.Adam(groups, lr=cfg.lr)
+    return torch.optim.Adam(groups, lr=lr)
 
 
 def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | None = None) -> CategoryModel:
@@ -513,7 +522,7 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
     cfg, device = ctx.cfg, ctx.device
     model.to(device)
     objective = Objective(cfg.objective, model, ctx.train.size, device)
-    optimizer = make_optimizer(model, cfg)
+    optimizer = make_optimizer(model, cfg, stage)
     step = 0
     if resume is not None:
         optimizer.load_state_dict(resume["optimizer"])
