@@ -28,7 +28,7 @@ def test_value_is_the_batch_mean_of_the_squared_distance_and_beta0_gets_no_gradi
     beta = torch.tensor([[0.5, 0.5], [1.0, 0.0]], requires_grad=True)
     beta0 = torch.tensor([[0.25, 0.75], [1.0, 0.0]], requires_grad=True)
     loss = coefficient_anchor_loss(beta, beta0)
-    assert float(loss) == pytest.approx((0.25**2 + 0.25**2 + 0.0) / 2)
+    assert loss.item() == pytest.approx((0.25**2 + 0.25**2 + 0.0) / 2)
     loss.backward()
     assert beta.grad is not None and beta0.grad is None
     assert float(coefficient_anchor_loss(beta0.detach(), beta0)) == 0.0
