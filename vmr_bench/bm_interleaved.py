@@ -103,8 +103,7 @@ def main(argv=None) -> int:
         print("|---|---|---:|---:|---:|---:|---|")
         for name in a.cases.split(","):
             case = C.build(specs[name])
-            fv = case.face_vertices.detach().clone().requires_grad_(True)
-            tex = case.textures.detach().clone().requires_grad_(True)
+            fv, tex = case.leaves()
             outs, times = {}, {v: [] for v in variants}
             for v in variants:  # first calls (compilation, caches) and one warm-up, untimed
                 outs[v] = timed_call(renders[v], case, fv, tex)[3:]

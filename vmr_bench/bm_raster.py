@@ -80,12 +80,6 @@ class RunResult:
     rss_abs_peak_bytes: int = 0
 
 
-def _leaves(case: C.Case):
-    fv = case.face_vertices.detach().clone().requires_grad_(True)
-    tex = case.textures.detach().clone().requires_grad_(True)
-    return fv, tex
-
-
 def one_run(name: str, case: C.Case, fv: torch.Tensor, tex: torch.Tensor, keep: bool = False,
             memory: bool = True):  # fmt: skip
     """One timed forward + backward of backend ``name``. Returns (RunResult, (rgba, g_fv, g_tex) or None)."""
@@ -210,7 +204,7 @@ def bench_case(case: C.Case, cfg: BenchConfig) -> dict:
         entry = rec["backends"][name] = {"status": "ok"}
         try:
             renderer = renderers.get(name, device=case.face_vertices.device)
-            fv, tex = _leaves(case)
+            fv, tex = case.leaves()
             res, out = one_run(name, case, fv, tex, keep=cfg.check)
             entry["first_call_s"] = res.total
             entry["first_call"] = asdict(res)
@@ -221,7 +215,7 @@ def bench_case(case: C.Case, cfg: BenchConfig) -> dict:
                 entry["check"] = {"ok": True, "reference": True}
             elif cfg.check:
                 if ref is None:  # torch not selected: compute the reference anyway, untimed
-                    _, ref = one_run("torch", case, *_leaves(case), keep=True, memory=False)
+                    _, ref = one_run("torch", case, *case.leaves(), keep=True, memory=False)
                 entry["check"] = compare(ref, out)
                 if not entry["check"]["ok"]:
                     entry["status"] = "fail"
@@ -332,7 +326,7 @@ def _dense_run(case: C.Case, fv, tex, idx, keep=False):
 
 def bench_dense(case: C.Case, cfg: BenchConfig, ref, pairs: int) -> dict:
     """Dense baseline: a timed pixel subset scaled to the image (estimate), and in full where it fits."""
-    fv, tex = _leaves(case)
+    fv, tex = case.leaves()
     idx = _dense_subset(case, cfg)
     scale = case.pixels / idx.numel()
     # The first run gives the output for the check; it is a warm-up when short, else the only sample.

@@ -1,6 +1,6 @@
 """How much of Dr.Jit's CPU lead over Warp is SIMD width: drjit timed at several LLVM vector widths.
 
-``python -m vmr_bench.bm_simd_width --cases sphere1280-b8-128,cow-b4-256 --widths 16,8,4,1 --threads 1``
+``python -m vmr_bench.bm_simd_width --cases sphere1280-b8-128,cow-b4-256 --widths 16,8,4,2 --threads 1``
 
 Dr.Jit's LLVM backend compiles each kernel for packets of ``jit_llvm_vector_width()`` lanes (16 on
 an AVX-512 CPU); Warp's CPU kernels are scalar C++ per thread. This tool sets the packet width
@@ -67,8 +67,7 @@ def _time_one_width(case_names: list[str], width: int, repeats: int) -> list[dic
     rows = []
     for name in case_names:
         case = C.build(specs[name])
-        fv = case.face_vertices.detach().clone().requires_grad_(True)
-        tex = case.textures.detach().clone().requires_grad_(True)
+        fv, tex = case.leaves()
         out = timed_call(drjit, case, fv, tex)[3:]
         timed_call(drjit, case, fv, tex)
         timed_call(warp, case, fv, tex)
@@ -85,7 +84,7 @@ def _time_one_width(case_names: list[str], width: int, repeats: int) -> list[dic
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cases", default="sphere1280-b8-128,cow-b4-256", help="comma list of case names")
-    p.add_argument("--widths", default="16,8,4,1", help="comma list of LLVM packet widths (the first is the base)")
+    p.add_argument("--widths", default="16,8,4,2", help="comma list of LLVM packet widths (the first is the base)")
     p.add_argument("--repeats", type=int, default=9, help="timed rounds per case and width (default 9)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads of torch, warp and Dr.Jit")
     p.add_argument("--json", default=None, help="also write the rows (without outputs) to this JSON file")
@@ -98,6 +97,8 @@ def main(argv=None) -> int:
         p.error(f"--widths={a.widths}: expected a comma list of integers")
     if any(w < 1 or w & (w - 1) for w in widths):
         p.error(f"--widths={a.widths}: expected powers of two")
+    if 1 in widths:  # Dr.Jit refuses the backend's packet scatter-adds at width 1 (jitc_llvm_permute_n)
+        p.error(f"--widths={a.widths}: the drjit backend needs a packet width of at least 2")
     specs = {s.name for s in C.standard_specs()}
     names = a.cases.split(",")
     bad = [n for n in names if n not in specs]

@@ -42,8 +42,7 @@ GRAD_REL_TOL = 1e-4
 
 def _step(fn, case: C.Case, times: dict | None = None):
     """One forward + backward of ``fn`` on fresh leaves -> (output, dLoss/dfv, dLoss/dtex)."""
-    fv = case.face_vertices.detach().clone().requires_grad_(True)
-    tex = case.textures.detach().clone().requires_grad_(True)
+    fv, tex = case.leaves()
     dev = fv.device
     sync(dev)
     t0 = now()

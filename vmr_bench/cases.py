@@ -86,6 +86,10 @@ class Case:
     def images(self) -> int:
         return self.batch
 
+    def leaves(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fresh copies (face_vertices, textures) that require grad: one fwd + bwd's inputs."""
+        return self.face_vertices.detach().clone().requires_grad_(True), self.textures.detach().clone().requires_grad_(True)
+
     def describe(self) -> dict:
         return {
             "name": self.name,
