@@ -106,7 +106,14 @@ def mask_cover_loss(points: torch.Tensor, mask: torch.Tensor, max_points: int = 
     weight = (m.index_select(1, rows).index_select(2, cols) > 0.5).to(points.dtype).flatten(1)  # (B, P)
     vv, uu = torch.meshgrid(rows.to(points.dtype), cols.to(points.dtype), indexing="ij")
     grid = renderers.sampling.pixel_to_ndc(torch.stack([uu, vv], -1).reshape(-1, 2), (h, w))  # (P, 2)
-    d2 = (grid[None, :, None, :] - points[:, None]).square().sum(-1).amin(-1)  # (B, P); exact gradient at 0
+    # The nearest vertex is chosen without a graph (cdist, no (B, P, V, 2) difference tensor); the
+    # distance to it is then recomputed with one: the value and gradient of amin over vertices,
+    # except at exact ties, where amin would split the gradient and this gives it to one vertex.
+    with torch.no_grad():
+        q = grid.expand(points.shape[0], -1, -1).contiguous()
+        nearest = torch.cdist(q, points.detach(), compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)  # (B, P)
+    closest = points.gather(1, nearest[..., None].expand(-1, -1, 2))  # (B, P, 2)
+    d2 = (grid[None] - closest).square().sum(-1)  # (B, P); exact gradient at 0
     return ((weight * d2).sum(1) / weight.sum(1).clamp(min=1)).mean()
 
 
