@@ -109,9 +109,8 @@ def mask_cover_loss(points: torch.Tensor, mask: torch.Tensor, max_points: int = 
     # The nearest vertex is chosen without a graph (cdist, no (B, P, V, 2) difference tensor); the
     # distance to it is then recomputed with one: the value and gradient of amin over vertices,
     # except at exact ties, where amin would split the gradient and this gives it to one vertex.
-    with torch.no_grad():
-        q = grid.expand(points.shape[0], -1, -1).contiguous()
-        nearest = torch.cdist(q, points.detach(), compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)  # (B, P)
+    with torch.no_grad():  # cdist broadcasts the (1, P, 2) grid over the batch
+        nearest = torch.cdist(grid[None], points.detach(), compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)  # (B, P)
     closest = points.gather(1, nearest[..., None].expand(-1, -1, 2))  # (B, P, 2)
     d2 = (grid[None] - closest).square().sum(-1)  # (B, P); exact gradient at 0
     return ((weight * d2).sum(1) / weight.sum(1).clamp(min=1)).mean()
