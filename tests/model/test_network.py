@@ -51,6 +51,19 @@ def test_output_shapes_and_heads(encoder, norm, size):
         assert any(isinstance(m, nn.BatchNorm2d) for m in net.encoder.neck.modules())
 
 
+def test_stem_without_max_pool_doubles_the_feature_map_and_keeps_the_keys():
+    pooled, unpooled = _net(), _net(stem_pool=False)
+    x = torch.rand(2, 3, 64, 64)
+    assert pooled.encoder.resnet.features(x).shape == (2, 512, 2, 2)
+    assert unpooled.encoder.resnet.features(x).shape == (2, 512, 4, 4)
+    assert pooled.state_dict().keys() == unpooled.state_dict().keys()
+    unpooled.load_state_dict(pooled.state_dict())  # same parameters, a different function of the image
+    with torch.no_grad():
+        a, b = pooled(x), unpooled(x)
+    _check_prediction(b, 2)
+    assert not torch.allclose(a.feature, b.feature)
+
+
 def test_group_model_fc_has_no_norm_and_backward_reaches_every_head(default_net):
     net = default_net
     assert all(isinstance(m, (nn.Sequential, nn.Linear, nn.LeakyReLU)) for m in net.encoder.fc.modules())
@@ -131,7 +144,8 @@ def test_compose_shape():
 @pytest.mark.parametrize(
     "field,value",
     [("encoder", "resnet34"), ("norm", "instance"), ("uv_size", (48, 64)), ("pool_size", 3), ("num_bases", 0), ("gn_groups", 24),
-     ("uv_size", 64), ("init_scale", 0.0), ("init_quaternion", (0, 0, 0, 0)), ("init_quaternion", (1, 0, 0))],
+     ("uv_size", 64), ("init_scale", 0.0), ("init_quaternion", (0, 0, 0, 0)), ("init_quaternion", (1, 0, 0)),
+     ("stem_pool", 0), ("symmetric_dv", "yes")],
 )  # fmt: skip
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=f"ModelConfig.{field}"):

@@ -3,7 +3,8 @@
 ::
 
     image (B, 3, S, S) in [0, 1]
-      -> ImageNet normalisation -> ResNet encoder (layer4: (B, C, S/32, S/32), C = 512 or 2048)
+      -> ImageNet normalisation -> ResNet encoder (layer4: (B, C, S/32, S/32), C = 512 or 2048;
+         S/16 without the stem's max pool, ``ModelConfig.stem_pool``)
       -> [ResNet-50: 1x1 conv C -> 256, norm, LeakyReLU]
       -> adaptive average pool to P x P (P = pool_size >= 2: any input size >= 32 px works)
       -> 4x4 stride-2 conv to 256 channels, norm, LeakyReLU -> flatten (B, 256 * (P/2)^2)
@@ -56,6 +57,8 @@ class ModelConfig:
     num_vertices: V of the template/bases. uv_size: (H_uv, W_uv) of the texture flow, multiples of 32.
     symmetric_dv: predict dV for one half (and the centre plane) and mirror it (needs the template's Symmetry).
     pool_size: P of the adaptive pool before the neck conv (even, >= 2).
+    stem_pool: keep the ResNet stem's max pool (False: layer4 at S/16 instead of S/32, about 3x
+    the encoder's compute; a 64 px crop then gives a 4 x 4 map instead of 2 x 2).
     init_scale: camera scale at initialisation (the scale head's bias; scale = relu(x + 1) + 1e-12).
     init_quaternion: (w, x, y, z), the quaternion head's bias (normalised with the output).
     normalize_input: subtract ImageNet mean / divide by std inside ``forward`` (images in [0, 1]).
@@ -69,6 +72,7 @@ class ModelConfig:
     uv_size: tuple[int, int] = (64, 128)
     symmetric_dv: bool = False
     pool_size: int = 4
+    stem_pool: bool = True
     init_scale: float = 1.0
     init_quaternion: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     normalize_input: bool = True
@@ -84,6 +88,9 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name}: expected an integer >= 1, got {value!r}")
         if resnet.STEM_WIDTH % self.gn_groups:  # every ResNet width is a multiple of the stem's 64
             raise ValueError(f"ModelConfig.gn_groups: must divide {resnet.STEM_WIDTH}, got {self.gn_groups}")
+        for name in ("symmetric_dv", "stem_pool", "normalize_input"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ModelConfig.{name}: expected True or False, got {getattr(self, name)!r}")
         if not isinstance(self.pool_size, int) or self.pool_size < 2 or self.pool_size % 2:
             raise ValueError(f"ModelConfig.pool_size: expected an even integer >= 2, got {self.pool_size!r}")
         step = 2**FLOW_STAGES
@@ -188,7 +195,7 @@ class Encoder(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         norm_layer = nn.BatchNorm2d if cfg.norm == "batch" else resnet.group_norm(cfg.gn_groups)
-        self.resnet = resnet.ResNet(cfg.encoder, norm_layer=norm_layer, num_classes=None)
+        self.resnet = resnet.ResNet(cfg.encoder, norm_layer=norm_layer, num_classes=None, stem_pool=cfg.stem_pool)
         c = self.resnet.out_channels
         wide = cfg.encoder == "resnet50"  # ResNet-50 only: a 1x1 conv 2048 -> 256 before the pool
         self.reduce = _conv_block(cfg, c, NECK_CHANNELS, 1, 1, 0) if wide else nn.Identity()

@@ -119,10 +119,14 @@ class ResNet(nn.Module):
     Input (B, 3, H, W) float, ImageNet-normalised if torchvision weights are used.
     :meth:`features` returns layer4's map (B, C_out, ceil(H/32), ceil(W/32)) with C_out = 512
     (ResNet-18) or 2048 (ResNet-50); ``forward`` returns logits (B, num_classes), or the
-    features when there is no classifier.
+    features when there is no classifier. ``stem_pool=False`` drops the stem's 3x3 stride-2 max
+    pool (``maxpool`` becomes the identity), so layer4's map is (ceil(H/16), ceil(W/16)) at about
+    3x the compute: for small inputs, where a 64 px crop would leave a 2 x 2 map. It has no
+    parameters, so the state-dict keys (and torchvision weights) are the same either way.
     """
 
-    def __init__(self, arch: str = "resnet18", norm_layer: NormLayer | None = None, num_classes: int | None = 1000):
+    def __init__(self, arch: str = "resnet18", norm_layer: NormLayer | None = None, num_classes: int | None = 1000,
+                 stem_pool: bool = True):  # fmt: skip
         super().__init__()
         if arch not in ARCHITECTURES:
             raise ValueError(f"arch: unknown ResNet {arch!r}; choose one of {sorted(ARCHITECTURES)}")
@@ -135,7 +139,8 @@ class ResNet(nn.Module):
         self.conv1 = nn.Conv2d(3, STEM_WIDTH, 7, stride=2, padding=3, bias=False)
         self.bn1 = norm_layer(STEM_WIDTH)
         self.relu = nn.ReLU(inplace=True)
-        self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
+        self.maxpool = nn.MaxPool2d(3, stride=2, padding=1) if stem_pool else nn.Identity()
+        self.stride = 32 if stem_pool else 16
         c_in = STEM_WIDTH
         for index, (width, depth) in enumerate(zip(STAGE_WIDTHS, depths)):
             first_stride = 1 if index == 0 else 2
@@ -161,7 +166,7 @@ class ResNet(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        """x (B, 3, H, W) -> layer4's map (B, out_channels, ceil(H/32), ceil(W/32))."""
+        """x (B, 3, H, W) -> layer4's map (B, out_channels, ceil(H/s), ceil(W/s)), s = ``self.stride`` (32 or 16)."""
         if x.dim() != 4 or x.shape[1] != 3:
             raise ValueError(f"images: expected shape (B, 3, H, W), got {tuple(x.shape)}")
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))

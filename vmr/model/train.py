@@ -87,7 +87,7 @@ class TrainConfig:
     ``init_model``: a model file stage 2 starts from instead of this run's stage-1 output (only with
     the stages ``("stage2",)``): a stage-1 model goes through K-means as usual; a stage-2 model keeps
     its bases and is trained on from its weights (its warm-up runs again). Its network settings
-    (encoder, norm, uv_size, texels_per_side) must equal the run's.
+    (encoder, norm, stem_pool, uv_size, texels_per_side) must equal the run's.
     ``supervision``: "keypoints" (the chain above) or "self" (stage 1 alone with ``self_weights``,
     the template replaced by the mean prediction every ``template_update_epochs`` epochs, 0: never;
     see the module docstring); ``stage2_keypoints``: where stage 2's full phase takes the 3-D
@@ -108,6 +108,7 @@ class TrainConfig:
     template_lr: float = TEMPLATE_LR
     encoder: str = "resnet18"
     norm: str = "group"
+    stem_pool: bool = True
     uv_size: tuple[int, int] = (64, 128)
     texels_per_side: int = 4
     template_subdivisions: int = 3
@@ -148,6 +149,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrainConfig.{name}={v!r}: expected a number in [0, 1]")
+        if not isinstance(self.stem_pool, bool):
+            raise ValueError(f"TrainConfig.stem_pool={self.stem_pool!r}: expected True or False")
         if self.stage2_keypoints not in STAGE2_KEYPOINTS:
             raise ValueError(f"TrainConfig.stage2_keypoints={self.stage2_keypoints!r}: expected one of {STAGE2_KEYPOINTS}")
         if self.supervision not in SUPERVISIONS:
@@ -318,7 +321,8 @@ def new_stage1_model(cfg: TrainConfig, start: dict) -> CategoryModel:
     template = dataclasses.replace(template, vertices=start["vertices"].float())
     scale = float(start["init_scale"]) if "init_scale" in start else float(start["cameras"][:, 0].median())
     mcfg = ModelConfig(encoder=cfg.encoder, norm=cfg.norm, num_bases=1, num_vertices=template.num_vertices,
-                       uv_size=tuple(cfg.uv_size), symmetric_dv=True, init_scale=scale)  # fmt: skip
+                       uv_size=tuple(cfg.uv_size), symmetric_dv=True, init_scale=scale,
+                       stem_pool=cfg.stem_pool)  # fmt: skip
     torch.manual_seed(_seed(cfg.seed, 0, 0))
     model = CategoryModel(mcfg, template, cfg.texels_per_side)
     model.set_keypoint_vertices(start["keypoint_vertices"])
@@ -350,9 +354,9 @@ def stage2_start_model(cfg: TrainConfig, out: Path, device) -> CategoryModel:
                                 f"(--stages stage1) or name a model file (--init-model)")
     model = load_model(path, device)
     have = {"encoder": model.config.encoder, "norm": model.config.norm, "uv_size": tuple(model.config.uv_size),
-            "texels_per_side": model.texels_per_side}  # fmt: skip
+            "texels_per_side": model.texels_per_side, "stem_pool": model.config.stem_pool}  # fmt: skip
     want = {"encoder": cfg.encoder, "norm": cfg.norm, "uv_size": tuple(cfg.uv_size),
-            "texels_per_side": cfg.texels_per_side}  # fmt: skip
+            "texels_per_side": cfg.texels_per_side, "stem_pool": cfg.stem_pool}  # fmt: skip
     differ = {k: (have[k], want[k]) for k in have if have[k] != want[k]}
     if differ:
         raise ValueError(f"{path}: its network settings differ from the run's (model, run): {differ}")
