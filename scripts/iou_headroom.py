@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from renderers.cameras import WeakPerspectiveCamera
 from vmr.data import RenderedCollection
 from vmr.eval.iou import mask_iou
+from vmr.model.evaluate import held_out_assets
 from vmr.model.io import load_model
 from vmr.model.losses import mask_loss
 from vmr.model.objective import Objective, ObjectiveConfig
@@ -36,24 +37,28 @@ EDGE_WEIGHT = 10.0  # penalty on squared edge differences of the vertex offsets
 
 
 def fit(objective: Objective, rec, faces: torch.Tensor, masks: torch.Tensor, kind: str, steps: int) -> torch.Tensor:
-    """(B,) hard IoU after fitting ``kind`` (one of FITS) of B predictions to masks (B, S, S) bool."""
+    """(B,) hard IoU after ``steps`` Adam steps fitting ``kind`` (one of FITS) of B predictions to masks (B, S, S) bool."""
     cam0 = rec.prediction.cam.detach()
     cam = cam0.clone().requires_grad_(True)
     offsets = torch.zeros_like(rec.verts).requires_grad_(kind == "camera+vertices")
-    edges = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    opt = torch.optim.Adam([cam, offsets] if offsets.requires_grad else [cam], lr=3e-3)
-    for _ in range(steps + 1):
+    edges = objective.topology.edges  # (E, 2) unique undirected edges of the model's mesh
+
+    def silhouette() -> torch.Tensor:
         st = cam0[:, :3] if kind == "rotation" else cam[:, :3]
         q = cam0[:, 3:] if kind == "scale+translation" else cam[:, 3:]
         camera = WeakPerspectiveCamera.from_vector(torch.cat([st, F.normalize(q, dim=1)], 1), z_offset=rec.camera.z_offset)
-        sil = objective.renderer.silhouette(rec.verts.detach() + offsets, faces, camera)
-        loss = mask_loss(sil, masks.float())
+        return objective.renderer.silhouette(rec.verts.detach() + offsets, faces, camera)
+
+    opt = torch.optim.Adam([cam, offsets] if offsets.requires_grad else [cam], lr=3e-3)
+    for _ in range(steps):
+        loss = mask_loss(silhouette(), masks.float())
         if offsets.requires_grad:
             loss = loss + EDGE_WEIGHT * ((offsets[:, edges[:, 0]] - offsets[:, edges[:, 1]]) ** 2).sum(-1).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-    return mask_iou(sil.detach(), masks)  # the last evaluated fit (before the final step)
+    with torch.no_grad():
+        return mask_iou(silhouette(), masks)
 
 
 def main(argv=None) -> int:
@@ -70,7 +75,7 @@ def main(argv=None) -> int:
     for q in model.parameters():
         q.requires_grad_(False)
     reader = RenderedCollection(a.collection, split=a.split, load_mesh=False)
-    held = {n for n, x in reader.index.get("assets", {}).items() if x.get("held_out")}
+    held = held_out_assets(reader)
     items = [reader[i] for i in range(len(reader))]
     objective = Objective(ObjectiveConfig(renderer=a.renderer), model, int(items[0]["image"].shape[-1]))
     scores: dict[str, list[float]] = {k: [] for k in ("predicted",) + FITS}

@@ -180,7 +180,8 @@ def summarize(scores: list[ImageScore], keypoint_names: list[str], alpha: float)
     return out
 
 
-def _held_out_assets(reader: RenderedCollection) -> set[str]:
+def held_out_assets(reader: RenderedCollection) -> set[str]:
+    """Names of the assets the collection's ``index.json`` marks held out."""
     return {name for name, a in reader.index.get("assets", {}).items() if a.get("held_out")}
 
 
@@ -209,7 +210,7 @@ def evaluate(model: CategoryModel, data, config: EvaluateConfig | None = None, p
         index = range(start, min(start + config.batch_size, n))
         items = [first if i == 0 else reader[i] for i in index]
         scores += score_batch(model, objective, items, config, [every > 0 and i % every == 0 for i in index])
-    held = _held_out_assets(reader)
+    held = held_out_assets(reader)
     names = list(reader.keypoint_names)
     groups = {"all": scores, "seen": [s for s in scores if s.asset not in held],
               "held_out": [s for s in scores if s.asset in held]}  # fmt: skip

@@ -140,7 +140,6 @@ class ResNet(nn.Module):
         self.bn1 = norm_layer(STEM_WIDTH)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1) if stem_pool else nn.Identity()
-        self.stride = 32 if stem_pool else 16
         c_in = STEM_WIDTH
         for index, (width, depth) in enumerate(zip(STAGE_WIDTHS, depths)):
             first_stride = 1 if index == 0 else 2
@@ -166,7 +165,7 @@ class ResNet(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        """x (B, 3, H, W) -> layer4's map (B, out_channels, ceil(H/s), ceil(W/s)), s = ``self.stride`` (32 or 16)."""
+        """x (B, 3, H, W) -> layer4's map (B, out_channels, ceil(H/32), ceil(W/32)); /16 without the stem pool."""
         if x.dim() != 4 or x.shape[1] != 3:
             raise ValueError(f"images: expected shape (B, 3, H, W), got {tuple(x.shape)}")
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
