@@ -214,18 +214,25 @@ def test_lr_warmup_ramps_over_the_runs_first_iterations():
         dataclasses.replace(SMALL, warmup_iterations=-1)
 
 
-def test_optimizer_groups_follow_the_camera_lr_scale_and_the_warmup(video):
+def test_optimizer_groups_follow_the_head_lr_scales_and_the_warmup(video):
     items = [video[i] for i in range(len(video))]
-    cfg = dataclasses.replace(SMALL, camera_lr_scale=0.1, warmup_iterations=4).resolved()
+    cfg = dataclasses.replace(SMALL, camera_lr_scale=0.1, deform_lr_scale=10.0, warmup_iterations=4).resolved()
     run = _Run(tiny_model(), VideoFrames.from_items(items), cfg, None)
-    head = {id(p) for p in run.model.net.camera.parameters()}
+    camera = {id(p) for p in run.model.net.camera.parameters()}
+    deform = {id(p) for p in run.model.net.deform.parameters()}
     groups = run.optimizer.param_groups
-    assert len(groups) == 2 and all(id(p) in head for p in groups[1]["params"])
-    assert not any(id(p) in head for p in groups[0]["params"])
+    assert len(groups) == 3
+    assert {id(p) for p in groups[1]["params"]} == camera and {id(p) for p in groups[2]["params"]} == deform
+    assert not {id(p) for p in groups[0]["params"]} & (camera | deform)
+    every = {id(p) for p in run.model.parameters() if p.requires_grad}
+    assert {id(p) for g in groups for p in g["params"]} == every  # each trainable parameter in one group
     run.step(run.windows[0], 1)  # iteration 1 of the run: factor 2 / 4
-    assert groups[0]["lr"] == pytest.approx(cfg.lr * 0.5) and groups[1]["lr"] == pytest.approx(cfg.lr * 0.05)
-    frozen = _Run(tiny_model(), VideoFrames.from_items(items), dataclasses.replace(cfg, camera_lr_scale=0.0), None)
+    assert [g["lr"] for g in groups] == pytest.approx([cfg.lr * 0.5, cfg.lr * 0.05, cfg.lr * 5.0])
+    frozen_cfg = dataclasses.replace(cfg, camera_lr_scale=0.0, deform_lr_scale=0.0)
+    frozen = _Run(tiny_model(), VideoFrames.from_items(items), frozen_cfg, None)
     tuned = {id(p) for g in frozen.optimizer.param_groups for p in g["params"]}
-    assert not tuned & {id(p) for p in frozen.model.net.camera.parameters()} and len(frozen.optimizer.param_groups) == 1
-    with pytest.raises(ValueError, match="camera_lr_scale"):
-        dataclasses.replace(SMALL, camera_lr_scale=-1.0)
+    heads = list(frozen.model.net.camera.parameters()) + list(frozen.model.net.deform.parameters())
+    assert not tuned & {id(p) for p in heads} and len(frozen.optimizer.param_groups) == 1
+    for name in ("camera_lr_scale", "deform_lr_scale"):
+        with pytest.raises(ValueError, match=name):
+            dataclasses.replace(SMALL, **{name: -1.0})

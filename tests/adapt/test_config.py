@@ -4,7 +4,14 @@ import dataclasses
 
 import pytest
 
-from vmr.adapt.config import LEARNING_RATE, PAPER_LAPLACIAN_WEIGHT, PAPER_LEARNING_RATE, AdaptConfig, AdaptWeights
+from vmr.adapt.config import (
+    LEARNING_RATE,
+    PAPER_LAPLACIAN_WEIGHT,
+    PAPER_LEARNING_RATE,
+    AdaptConfig,
+    AdaptWeights,
+    with_overrides,
+)
 from vmr.model.losses import LossWeights
 from vmr.model.train import LAPLACIAN_WEIGHT as TRAIN_LAPLACIAN
 
@@ -14,7 +21,7 @@ def test_defaults_are_the_papers_appendix_settings():
     assert (c.window_size, c.stride, c.iterations, c.camera_hypotheses) == (50, 10, 40, 4)
     # the learning rate is the measured deviation (vmr.adapt.config's LEARNING_RATE comment); the paper's is kept
     assert (c.lr, LEARNING_RATE, PAPER_LEARNING_RATE) == (1e-5, 1e-5, 1e-4)
-    assert (c.warmup_iterations, c.camera_lr_scale, c.detach_base_invariance) == (0, 1.0, False)
+    assert (c.warmup_iterations, c.camera_lr_scale, c.deform_lr_scale, c.detach_base_invariance) == (0, 1.0, 1.0, False)
     w = c.weights
     assert (w.mask, w.texture, w.arap, w.texture_invariance, w.part, w.base_invariance) == (0.1, 0.5, 2.0, 2.0, 1.0,
                                                                                                1.0)
@@ -65,3 +72,16 @@ def test_round_trip_through_a_dict():
     assert AdaptConfig.from_dict(c.to_dict()) == c
     with pytest.raises(ValueError, match="unknown fields"):
         AdaptConfig.from_dict({**c.to_dict(), "bogus": 1})
+
+
+def test_overrides_set_loss_weights_and_settings_and_name_what_is_wrong():
+    base = AdaptConfig()
+    c = with_overrides(base, "arap=0, deform_lr_scale=10,lr=1e-4,warmup_iterations=5")
+    assert (c.weights.arap, c.deform_lr_scale, c.lr, c.warmup_iterations) == (0.0, 10.0, 1e-4, 5)
+    assert isinstance(c.warmup_iterations, int) and c.weights.mask == base.weights.mask  # the rest unchanged
+    assert with_overrides(base, "default") == base and with_overrides(base, "") == base
+    for spec, match in (("arap", "not NAME=VALUE"), ("window_size=3", "unknown name 'window_size'"),
+                        ("arap=x", "is not a number"), ("warmup_iterations=1.5", "not an integer"),
+                        ("arap=-1", "AdaptWeights.arap"), ("deform_lr_scale=-1", "deform_lr_scale")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            with_overrides(base, spec)

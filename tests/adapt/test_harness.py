@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from tests.model.tiny import run_vmr, tiny_model, write_tiny_model
+from vmr.adapt.adapt import CHECKPOINT
 from vmr.adapt.config import AdaptConfig
 from vmr.adapt.harness import (
     INVARIANCE_LOSSES,
@@ -20,6 +21,7 @@ from vmr.adapt.harness import (
     without_invariance,
 )
 from vmr.adapt.outputs import rendered_silhouettes
+from vmr.checkpoint import load_checkpoint
 from vmr.eval.chamfer import ChamferProtocol, chamfer_distance
 from vmr.eval.video import jaccard
 
@@ -141,17 +143,22 @@ def test_keypoint_pck_scores_the_models_keypoints_where_the_video_has_them(video
 
 
 
-def test_the_anchor_row_comes_only_when_asked_and_only_it_has_the_anchor(video, monkeypatch):
+def test_the_anchor_and_also_rows_come_only_when_asked_and_only_they_have_their_changes(video, monkeypatch):
     a = write_tiny_model(video / "anchor.pt", seed=0)
     out = video / "eval_anchor"
     argv = ["evaluate-video", "--checkpoint", f"acmr-vid={a}", "--video", video / "video", "--out", out,
             "--window", FRAMES, "--stride", FRAMES, "--iterations", 1, "--batch-size", 2, "--renderer", "torch",
-            "--chamfer-points", POINTS, "--coefficient-anchor", 10, "--quiet"]
+            "--chamfer-points", POINTS, "--coefficient-anchor", 10, "--also", "arap=0,deform_lr_scale=3", "--quiet"]
     assert run_vmr(argv, add_evaluate_video_command, monkeypatch) == 0
     result = json.loads((out / "evaluate_video.json").read_text())
-    assert [r["tuned"] for r in result["rows"]] == ["no", "no invariance", "all", "anchor"]
+    assert [r["tuned"] for r in result["rows"]] == ["no", "no invariance", "all", "anchor", "extra 0"]
     assert result["rows"][3]["row"] == "acmr-vid, tuned with all losses + coefficient anchor 10"
+    assert result["rows"][4]["row"] == "acmr-vid, tuned with all losses + arap=0,deform_lr_scale=3"
     assert result["config"]["weights"]["coefficient_anchor"] == 0.0 and result["anchor"] == 10  # paper rows, anchor row
+    used = {key: load_checkpoint(out / f"tuned_{key}" / CHECKPOINT)["config"] for key in ("all", "extra_0")}
+    assert (used["all"]["weights"]["arap"], used["all"]["deform_lr_scale"]) == (2.0, 1.0)
+    assert (used["extra_0"]["weights"]["arap"], used["extra_0"]["deform_lr_scale"]) == (0.0, 3.0)
+    assert used["extra_0"]["weights"]["coefficient_anchor"] == 0.0
 
 
 def test_a_negative_anchor_is_refused(video):
@@ -159,3 +166,5 @@ def test_a_negative_anchor_is_refused(video):
 
     with pytest.raises(ValueError, match="anchor=-1"):
         evaluate_video([("m", tiny_model())], [], None, AdaptConfig(), video / "x", anchor=-1)
+    with pytest.raises(ValueError, match="unknown name 'arapp'"):  # a misspelt --also fails before any work
+        evaluate_video([("m", tiny_model())], [], None, AdaptConfig(), video / "x", extra=("arapp=0",))

@@ -371,13 +371,15 @@ class _Run:
         self.optimizer = self.new_optimizer()
 
     def new_optimizer(self):
-        """Adam over every trainable parameter at ``lr``, the camera head's at ``lr * camera_lr_scale``
-        (left out when that is 0)."""
-        head = {id(p) for p in self.model.net.camera.parameters()}
+        """Adam over every trainable parameter at ``lr``; the camera head's at ``lr * camera_lr_scale``
+        and the deformation head's at ``lr * deform_lr_scale`` (a head is left out when its scale is 0)."""
+        net = self.model.net
+        heads = ((net.camera, self.cfg.camera_lr_scale), (net.deform, self.cfg.deform_lr_scale))
+        in_head = {id(p) for module, _ in heads for p in module.parameters()}
         trainable = [p for p in self.model.parameters() if p.requires_grad]
-        groups = [{"params": [p for p in trainable if id(p) not in head], "lr": self.cfg.lr}]
-        if self.cfg.camera_lr_scale > 0:
-            groups.append({"params": [p for p in trainable if id(p) in head], "lr": self.cfg.lr * self.cfg.camera_lr_scale})
+        groups = [{"params": [p for p in trainable if id(p) not in in_head], "lr": self.cfg.lr}]
+        groups += [{"params": [p for p in module.parameters() if p.requires_grad], "lr": self.cfg.lr * scale}
+                   for module, scale in heads if scale > 0]  # fmt: skip
         groups = [g for g in groups if g["params"]]
         self.base_lrs = [g["lr"] for g in groups]
         return torch.optim.Adam(groups, lr=self.cfg.lr)

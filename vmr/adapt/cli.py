@@ -80,6 +80,8 @@ def add_adapt_options(sp) -> None:
     sp.add_argument("--reset-adam", action="store_true", help="a fresh Adam state at every window")
     sp.add_argument("--camera-lr-scale", type=float, default=DEFAULTS.camera_lr_scale,
                     help="the camera head's learning rate is lr times this (1: the paper's; 0: frozen head)")
+    sp.add_argument("--deform-lr-scale", type=float, default=DEFAULTS.deform_lr_scale,
+                    help="the deformation (dV) head's learning rate is lr times this (1: the paper's; 0: frozen head)")
     sp.add_argument("--warmup-iterations", type=int, default=DEFAULTS.warmup_iterations,
                     help="ramp the lr linearly over the run's first N iterations (0: the paper's constant lr)")
     sp.add_argument("--time-budget-minutes", type=float, default=None,
@@ -114,7 +116,8 @@ def config_from_args(args) -> AdaptConfig:
                        batch_size=args.batch_size, seed=args.seed, weights=weights,
                        camera_hypotheses=args.camera_hypotheses, withhold_masks_every=args.withhold_masks_every,
                        detach_base_invariance=args.detach_base_invariance, carry_adam_state=not args.reset_adam,
-                       camera_lr_scale=args.camera_lr_scale, warmup_iterations=args.warmup_iterations,
+                       camera_lr_scale=args.camera_lr_scale,
+                       deform_lr_scale=args.deform_lr_scale, warmup_iterations=args.warmup_iterations,
                        anchor_radius=args.anchor_radius,
                        renderer=args.renderer, device=args.device, fps=args.fps,
                        display_size=args.display_size)  # fmt: skip

@@ -117,6 +117,8 @@ class AdaptConfig:
     docstring. display_size: side of each panel of the video (at least the input size).
     camera_lr_scale: the camera head's learning rate is ``lr * camera_lr_scale`` (1: the paper's,
     every parameter at ``lr``; 0: the head is frozen, the encoder under it still tuned).
+    deform_lr_scale: the same for the per-vertex deformation head (dV), which carries the per-frame
+    pose that the base-shape invariance takes out of the basis coefficients (not the paper's: 1).
     warmup_iterations: the learning rate ramps linearly from lr / W to lr over the run's first W
     iterations (0: the paper's constant lr; see :func:`vmr.adapt.adapt.lr_factor`).
     anchor_radius: the coefficient anchor's target is the untuned coefficients averaged over frames
@@ -136,6 +138,7 @@ class AdaptConfig:
     detach_base_invariance: bool = DETACH_BASE_INVARIANCE
     carry_adam_state: bool = True
     camera_lr_scale: float = 1.0
+    deform_lr_scale: float = 1.0
     warmup_iterations: int = 0
     anchor_radius: int = ANCHOR_RADIUS
     renderer: str = "auto"
@@ -167,9 +170,10 @@ class AdaptConfig:
         wu = self.warmup_iterations
         if isinstance(wu, bool) or not isinstance(wu, int) or wu < 0:
             raise ValueError(f"AdaptConfig.warmup_iterations={wu!r}: expected an integer >= 0")
-        c = self.camera_lr_scale
-        if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
-            raise ValueError(f"AdaptConfig.camera_lr_scale={c!r}: expected a finite number >= 0")
+        for name in ("camera_lr_scale", "deform_lr_scale"):
+            c = getattr(self, name)
+            if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
+                raise ValueError(f"AdaptConfig.{name}={c!r}: expected a finite number >= 0")
         if not isinstance(self.weights, AdaptWeights):
             raise TypeError(f"AdaptConfig.weights: expected AdaptWeights, got {type(self.weights).__name__}")
         if not isinstance(self.objective, ObjectiveConfig):
@@ -213,3 +217,36 @@ class AdaptConfig:
         if "texture_size" in d:
             d["texture_size"] = tuple(d["texture_size"])
         return AdaptConfig(**d)
+
+
+#: The numeric :class:`AdaptConfig` fields that :func:`with_overrides` may set (besides the loss weights).
+OVERRIDABLE = ("lr", "camera_lr_scale", "deform_lr_scale", "warmup_iterations", "anchor_radius")
+
+
+def with_overrides(config: AdaptConfig, spec: str) -> AdaptConfig:
+    """``config`` changed by ``spec``, a comma list of NAME=VALUE: a loss weight of :class:`AdaptWeights`
+    (``arap=0`` switches ARAP off) or one of :data:`OVERRIDABLE`. "" or "default" changes nothing.
+
+    ValueError names a malformed pair, an unknown name or a bad value.
+    """
+    weights, changes = {}, {}
+    for pair in (p.strip() for p in spec.split(",")):
+        if pair in ("", "default"):
+            continue
+        name, sep, text = pair.partition("=")
+        name = name.strip()
+        if not sep:
+            raise ValueError(f"{spec!r}: {pair!r} is not NAME=VALUE")
+        if name not in LOSS_NAMES and name not in OVERRIDABLE:
+            raise ValueError(f"{spec!r}: unknown name {name!r}; expected a loss ({', '.join(LOSS_NAMES)}) or one of "
+                             f"{', '.join(OVERRIDABLE)}")  # fmt: skip
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{spec!r}: {name}={text!r} is not a number") from None
+        if name in ("warmup_iterations", "anchor_radius"):
+            if not value.is_integer():
+                raise ValueError(f"{spec!r}: {name}={text!r} is not an integer")
+            value = int(value)
+        (weights if name in LOSS_NAMES else changes)[name] = value
+    return dataclasses.replace(config, weights=dataclasses.replace(config.weights, **weights), **changes)

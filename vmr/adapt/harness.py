@@ -45,7 +45,7 @@ from vmr.eval.chamfer import ChamferProtocol, chamfer_distance
 from vmr.eval.keypoints import pck_at
 from vmr.io.jsonsafe import json_safe
 
-from .config import AdaptConfig, AdaptWeights
+from .config import AdaptConfig, AdaptWeights, with_overrides
 
 #: The invariance losses that the "tuned without invariance" row switches off (Table 2).
 INVARIANCE_LOSSES = ("texture_invariance", "base_invariance", "part")
@@ -242,14 +242,16 @@ def without_invariance(config: AdaptConfig) -> AdaptConfig:
 
 def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, config: AdaptConfig, out,
                    protocol: ChamferProtocol | None = None, progress: bool = True, names=None,
-                   tune: bool = True, anchor: float = 0.0) -> dict:  # fmt: skip
+                   tune: bool = True, anchor: float = 0.0, extra: tuple[str, ...] = ()) -> dict:  # fmt: skip
     """The Table 2 rows for one video.
 
     Args:
         models: [(label, CategoryModel)]: each gets an untuned row; the last one is also tuned
             (twice, on copies: without the invariance losses, and with all of them) unless not ``tune``;
             ``anchor`` > 0 adds a third tuned row, all losses plus :mod:`vmr.adapt.anchor` at that
-            weight (not the paper's; the first two rows never have it).
+            weight (not the paper's; the first two rows never have it); each ``extra`` spec (what
+            :func:`vmr.adapt.config.with_overrides` takes, e.g. "arap=0") adds a row tuned with all
+            losses so changed.
         items: the video's items (what :func:`vmr.adapt.adapt.adapt` takes; no ground truth).
         truth: its :class:`VideoTruth`; config: the adaptation settings; out: a folder for the
             adaptation checkpoints (``out/tuned_*``).
@@ -263,6 +265,7 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
         raise ValueError("models: at least one checkpoint is needed")
     if not (isinstance(anchor, (int, float)) and math.isfinite(anchor) and anchor >= 0):
         raise ValueError(f"anchor={anchor!r}: expected a finite number >= 0 (the coefficient anchor's weight)")
+    changed = [(spec, with_overrides(with_anchor(config, 0.0), spec)) for spec in extra]  # bad specs fail first
     from renderers.auto import resolve
 
     config = config.resolved()
@@ -284,6 +287,7 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
     if anchor > 0:
         title = f"tuned with all losses + coefficient anchor {anchor:g}"
         variants.append((title, "anchor", with_anchor(config, anchor)))
+    variants += [(f"tuned with all losses + {spec}", f"extra {i}", cfg) for i, (spec, cfg) in enumerate(changed)]
     for title, key, cfg in variants if tune else ():
         model = copy.deepcopy(base)
         t0 = time.time()
@@ -368,6 +372,9 @@ def add_evaluate_video_command(sub) -> argparse.ArgumentParser:
     sp.add_argument("--no-tuning", action="store_true", help="only the untuned rows")
     sp.add_argument("--coefficient-anchor", type=float, default=0.0,
                     help="also a row tuned with the coefficient anchor at this weight (not the paper's; 0: no such row)")
+    sp.add_argument("--also", action="append", default=[], metavar="SPEC",
+                    help="also a row tuned with all losses changed by SPEC, NAME=VALUE pairs such as "
+                         "'arap=0,deform_lr_scale=10' (loss weights and settings; repeatable)")  # fmt: skip
     sp.add_argument("--quiet", action="store_true", help="no progress bars")
     sp.set_defaults(func=cmd_evaluate_video)
     return sp
@@ -409,7 +416,7 @@ def cmd_evaluate_video(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     result = evaluate_video(models, items, truth, config, out, ChamferProtocol(num_points=args.chamfer_points),
                             progress=not args.quiet, names=names, tune=not args.no_tuning,
-                            anchor=args.coefficient_anchor)  # fmt: skip
+                            anchor=args.coefficient_anchor, extra=tuple(args.also))  # fmt: skip
     table = markdown_table(result)
     result.update(video=str(args.video), image_size=size, table=table)
     (out / "table.md").write_text(table + "\n")
