@@ -219,8 +219,9 @@ class AdaptConfig:
         return AdaptConfig(**d)
 
 
-#: The numeric :class:`AdaptConfig` fields that :func:`with_overrides` may set (besides the loss weights).
-OVERRIDABLE = ("lr", "camera_lr_scale", "deform_lr_scale", "warmup_iterations", "anchor_radius")
+#: The numeric :class:`AdaptConfig` fields that :func:`with_overrides` may set (besides the loss weights), with their types.
+OVERRIDABLE = {"lr": float, "camera_lr_scale": float, "deform_lr_scale": float, "warmup_iterations": int,
+               "anchor_radius": int}  # fmt: skip
 
 
 def with_overrides(config: AdaptConfig, spec: str) -> AdaptConfig:
@@ -244,7 +245,7 @@ def with_overrides(config: AdaptConfig, spec: str) -> AdaptConfig:
             value = float(text)
         except ValueError:
             raise ValueError(f"{spec!r}: {name}={text!r} is not a number") from None
-        if name in ("warmup_iterations", "anchor_radius"):
+        if OVERRIDABLE.get(name) is int:
             if not value.is_integer():
                 raise ValueError(f"{spec!r}: {name}={text!r} is not an integer")
             value = int(value)

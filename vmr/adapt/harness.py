@@ -265,10 +265,11 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
         raise ValueError("models: at least one checkpoint is needed")
     if not (isinstance(anchor, (int, float)) and math.isfinite(anchor) and anchor >= 0):
         raise ValueError(f"anchor={anchor!r}: expected a finite number >= 0 (the coefficient anchor's weight)")
-    changed = [(spec, with_overrides(with_anchor(config, 0.0), spec)) for spec in extra]  # bad specs fail first
     from renderers.auto import resolve
 
     config = config.resolved()
+    paper = with_anchor(config, 0.0)
+    changed = [(spec, with_overrides(paper, spec)) for spec in extra]  # a bad spec fails before any work
     renderer = resolve(config.renderer, config.device)  # the untuned rows' silhouettes: "auto" named
     withheld = withheld_positions(truth, config.withhold_masks_every)
     frames = VideoFrames.from_items(items, names)
@@ -281,7 +282,6 @@ def evaluate_video(models: list[tuple[str, object]], items, truth: VideoTruth, c
         rows.append({"row": f"{label}, per frame (no tuning)", "model": label, "tuned": "no",
                      "seconds": time.time() - t0, **row})  # fmt: skip
     label, base = models[-1]
-    paper = with_anchor(config, 0.0)
     variants = [("tuned without invariance losses", "no invariance", without_invariance(paper)),
                 ("tuned with all losses", "all", paper)]  # fmt: skip
     if anchor > 0:
