@@ -50,7 +50,29 @@ def test_training_reads_no_ground_truth(tiny_collection, monkeypatch):
     batch = s.batch(torch.arange(2))
     assert not [k for k in batch if k.startswith("gt_")]
     assert {f.name for f in dataclasses.fields(s)} == {"images", "masks", "keypoints", "has_keypoints", "ids",
-                                                        "category", "keypoint_names", "flip"}  # fmt: skip
+                                                        "category", "keypoint_names", "flip", "groups"}  # fmt: skip
+    assert s.groups is None  # identity labels only when asked for
+
+
+def test_identity_labels_follow_the_images(tmp_path):
+    """groups=True reads each image's asset name, in image order, through subsets and concatenation,
+    still without ground truth; a collection's identities() works with ground_truth=False."""
+    from vmr.data import CollectionConfig, RenderedCollection, write_collection
+    from vmr.model.images import concatenate, load_images
+
+    cfg = CollectionConfig(assets=["procedural/bird@1..2"], n=8, size=32, renderer="fast", background="solid",
+                           split_fractions=(1.0, 0.0, 0.0), seed=5)  # fmt: skip
+    write_collection(cfg, tmp_path, progress=False)
+    truth = {s["id"]: s["asset"] for s in RenderedCollection(tmp_path, split="train").samples}
+    assert set(truth.values()) == {"procedural/bird@1", "procedural/bird@2"}
+    assert RenderedCollection(tmp_path, split="train", ground_truth=False).identities() == list(truth.values())
+    s = load_images(tmp_path, "train", progress=False, groups=True)
+    assert s.groups == [truth[i] for i in s.ids]
+    sub = s.subset([3, 0])
+    assert sub.groups == [s.groups[3], s.groups[0]]
+    both = concatenate([s, sub])
+    assert both.groups == s.groups + sub.groups
+    assert concatenate([s, load_images(tmp_path, "train", progress=False)]).groups is None
 
 
 def test_flip_mirrors_image_mask_and_keypoints(tiny_collection):
@@ -87,6 +109,40 @@ def test_kmeans_bases_groups_shapes():
     assert bases.shape == (3, 5, 3)
     d = torch.cdist(bases.reshape(3, -1), centres.reshape(3, -1))
     assert float(d.min(dim=1).values.max()) < 0.1
+
+
+def test_group_means_average_each_label():
+    g = torch.Generator().manual_seed(0)
+    shapes = torch.randn(5, 4, 3, generator=g)
+    means = T.group_means(shapes, ["b", "a", "b", "c", "a"])
+    assert torch.allclose(means[0], (shapes[1] + shapes[4]) / 2)  # "a"
+    assert torch.allclose(means[1], (shapes[0] + shapes[2]) / 2)  # "b"
+    assert torch.allclose(means[2], shapes[3])
+    with pytest.raises(ValueError, match="5 shapes but 2 group labels"):
+        T.group_means(shapes, ["a", "b"])
+    with pytest.raises(ValueError, match="bases_from='assets'"):
+        T.TrainConfig(data="x", bases_from="assets")
+
+
+def test_identity_bases_are_the_kmeans_of_identity_means(tmp_path):
+    """bases_from="identities": stage 2's frozen bases are K-means of the stage-1 model's mean mesh per
+    identity; with no more identities than bases, those means themselves."""
+    from vmr.data import CollectionConfig, write_collection
+    from vmr.model.images import load_images
+    from vmr.model.io import load_model
+
+    data = CollectionConfig(assets=["procedural/bird@1..2"], n=16, size=32, renderer="fast", background="solid",
+                            split_fractions=(0.75, 0.25, 0.0), seed=4)  # fmt: skip
+    write_collection(data, tmp_path / "data", progress=False)
+    cfg = tiny_config(str(tmp_path / "data"), num_bases=4, bases_from="identities", stage2_steps=1)
+    T.train(cfg, tmp_path / "run", progress=False)
+    stage1 = load_model(tmp_path / "run" / "stage1.model.pt")
+    images = load_images(cfg.data, "train", progress=False, groups=True)
+    means = T.group_means(T.reconstruct_all(stage1, images, "cpu"), images.groups)
+    bases = load_model(tmp_path / "run" / "stage2.model.pt").fixed_bases
+    assert bases.shape == means.shape == (2, stage1.template_vertices.shape[0], 3)
+    d = torch.cdist(bases.reshape(2, -1), means.reshape(2, -1))
+    assert float(d.min(dim=1).values.max()) < 1e-2 * float(means.norm() / 2)
 
 
 def test_phases_follow_the_paper():

@@ -156,7 +156,16 @@ class RenderedCollection(_Reader):
             samples = [s for s in samples if s["asset"] in set(assets)]
         # without ground truth keep only what identifies a sample (no asset, no pose time)
         self.samples = samples if ground_truth else [{"id": s["id"], "split": s["split"]} for s in samples]
+        self._identities = [str(s["asset"]) for s in samples]
         self.split = split
+
+    def identities(self) -> list[str]:
+        """Each sample's identity label (its asset's name), in sample order, with or without ground truth.
+
+        A grouping label only (which images show the same animal), never a camera, pose or mesh:
+        training may use it to group images (``TrainConfig.bases_from="identities"``).
+        """
+        return list(self._identities)
 
     def __len__(self) -> int:
         return len(self.samples)

@@ -32,6 +32,8 @@ _TRAIN_FLAGS = {
     "uv_size": (_uv_size, "texture-flow size H,W (multiples of 32)"),
     "texels_per_side": (int, "R: texels per face side of the rendered texture"),
     "num_bases": (int, "N_b shape bases from K-means after stage 1"),
+    "bases_from": (str, "images (K-means of every training image's mesh, the paper's) | identities (of each "
+                        "animal's mean mesh, from the collection's identity labels)"),
     "stage1_steps": (int, "stage-1 steps"),
     "stage2_steps": (int, "stage-2 steps (warm-up included)"),
     "save_every": (int, "checkpoint every N steps"),

@@ -32,6 +32,8 @@ class ImageSet:
         category: "bird", "quadruped", ... (one per set).
         keypoint_names: the category's K names; flip: (K,) int64 permutation for mirrored images
             (``flip[k]`` = the keypoint of the original that keypoint k of the mirror is).
+        groups: N identity labels (which images show the same animal), or None; read only when
+            :func:`load_images` is asked for them (``groups=True``).
     """
 
     images: torch.Tensor
@@ -42,6 +44,7 @@ class ImageSet:
     category: str
     keypoint_names: list[str]
     flip: torch.Tensor
+    groups: list[str] | None = None
 
     def __len__(self) -> int:
         return int(self.images.shape[0])
@@ -53,8 +56,8 @@ class ImageSet:
     def subset(self, index) -> ImageSet:
         index = torch.as_tensor(index, dtype=torch.long)
         return ImageSet(self.images[index], self.masks[index], self.keypoints[index], self.has_keypoints[index],
-                        [self.ids[i] for i in index.tolist()], self.category, self.keypoint_names,
-                        self.flip)  # fmt: skip
+                        [self.ids[i] for i in index.tolist()], self.category, self.keypoint_names, self.flip,
+                        None if self.groups is None else [self.groups[i] for i in index.tolist()])  # fmt: skip
 
     def batch(self, index, flip=None, device="cpu") -> dict[str, torch.Tensor]:
         """Images ``index`` (B,) as float tensors on ``device``, mirrored where ``flip`` (B,) bool.
@@ -83,16 +86,18 @@ class ImageSet:
         }
 
 
-def load_images(root, split: str = "train", limit: int | None = None, progress: bool = True) -> ImageSet:
+def load_images(root, split: str = "train", limit: int | None = None, progress: bool = True,
+                groups: bool = False) -> ImageSet:  # fmt: skip
     """Read split ``split`` of the rendered collection at ``root`` into memory (no ground truth).
 
     ``root``: a collection folder, or several separated by commas (read in order and concatenated;
-    e.g. collections written in parallel with different seeds). Raises ValueError when the split is
-    empty or holds several categories.
+    e.g. collections written in parallel with different seeds). ``groups``: also read each image's
+    identity label (:meth:`RenderedCollection.identities`) into ``ImageSet.groups``. Raises
+    ValueError when the split is empty or holds several categories.
     """
     roots = [r.strip() for r in str(root).split(",") if r.strip()]
     if len(roots) > 1:
-        parts = [load_images(r, split, None, progress) for r in roots]
+        parts = [load_images(r, split, None, progress, groups) for r in roots]
         merged = concatenate(parts)
         return merged if limit is None else merged.subset(torch.arange(min(int(limit), len(merged))))
     reader = RenderedCollection(root, split=split, ground_truth=False)
@@ -120,7 +125,8 @@ def load_images(root, split: str = "train", limit: int | None = None, progress: 
     category = categories.pop()
     names = list(KEYPOINT_NAMES.get(category, []))
     flip = torch.as_tensor(np.asarray(flip_permutation(category)) if names else np.zeros(0), dtype=torch.long)
-    return ImageSet(images, masks, keypoints, has, ids, category, names, flip)
+    return ImageSet(images, masks, keypoints, has, ids, category, names, flip,
+                    reader.identities()[:n] if groups else None)  # fmt: skip
 
 
 def concatenate(parts: list[ImageSet]) -> ImageSet:
@@ -131,4 +137,5 @@ def concatenate(parts: list[ImageSet]) -> ImageSet:
     return ImageSet(torch.cat([p.images for p in parts]), torch.cat([p.masks for p in parts]),
                     torch.cat([p.keypoints for p in parts]), torch.cat([p.has_keypoints for p in parts]),
                     [f"{i}:{sid}" for i, p in enumerate(parts) for sid in p.ids], parts[0].category,
-                    parts[0].keypoint_names, parts[0].flip)  # fmt: skip
+                    parts[0].keypoint_names, parts[0].flip,
+                    None if any(p.groups is None for p in parts) else [g for p in parts for g in p.groups])  # fmt: skip

@@ -4,7 +4,10 @@ Stage 1 (the paper's CMR column): one learned symmetric template, symmetric dV w
 penalty; mask, texture, flow-DT, Laplacian and keypoint losses, plus CMR's camera loss against the
 SfM cameras during a warm-up. Keypoints are the template vertices nearest the SfM keypoints.
 Bases: the stage-1 network reconstructs the training images and K-means groups the meshes into
-N_b bases. Stage 2 (ACMR): the stage-1 weights (but the basis and deformation heads, whose shapes
+N_b bases (``bases_from="images"``, the paper's), or groups the mean mesh of each identity of the
+collection (``"identities"``, an addition: each animal's poses averaged first, so that the bases
+span animals rather than poses such as a bird's wing phases; it reads the collection's identity
+labels, never a camera or mesh). Stage 2 (ACMR): the stage-1 weights (but the basis and deformation heads, whose shapes
 change), the bases frozen; a warm-up without dV and ARAP with the camera loss on, then the
 canonical keypoint map is computed and everything trains (asymmetric dV, ARAP, keypoints from the
 map, recomputed every epoch on at most ``keypoint_map_images`` images).
@@ -75,6 +78,7 @@ SELF_WEIGHTS = LossWeights(mask=3.0, texture=3.0, flow_dt=3.0, texture_cycle=0.5
                            deform=10.0, keypoint=0.0, arap=0.0, camera=0.0)  # fmt: skip
 SUPERVISIONS = ("keypoints", "self")
 STAGE2_KEYPOINTS = ("map", "vertices")
+BASES_FROM = ("images", "identities")
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,7 @@ class TrainConfig:
     texels_per_side: int = 4
     template_subdivisions: int = 3
     num_bases: int = 8
+    bases_from: str = "images"
     stage1_steps: int = 2000
     stage2_steps: int = 2000
     stage2_warmup: float = 0.5
@@ -153,6 +158,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.stem_pool={self.stem_pool!r}: expected True or False")
         if self.stage2_keypoints not in STAGE2_KEYPOINTS:
             raise ValueError(f"TrainConfig.stage2_keypoints={self.stage2_keypoints!r}: expected one of {STAGE2_KEYPOINTS}")
+        if self.bases_from not in BASES_FROM:
+            raise ValueError(f"TrainConfig.bases_from={self.bases_from!r}: expected one of {BASES_FROM}")
         if self.supervision not in SUPERVISIONS:
             raise ValueError(f"TrainConfig.supervision={self.supervision!r}: expected one of {SUPERVISIONS}")
         e = self.template_update_epochs
@@ -386,6 +393,21 @@ def kmeans_bases(shapes: torch.Tensor, k: int, seed: int) -> torch.Tensor:
     centres, labels = kmeans2(data, k, minit="++", seed=int(seed))
     used = np.unique(labels)
     return torch.as_tensor(centres[used], dtype=torch.float32).reshape(len(used), v, 3)
+
+
+def group_means(shapes: torch.Tensor, groups: list[str]) -> torch.Tensor:
+    """(N, V, 3) shapes and N labels -> (G, V, 3): the mean shape of each label, labels in sorted order.
+
+    Concretely, out[g] = mean of shapes[n] over the n with groups[n] == sorted(set(groups))[g]. With
+    one label per animal, each mean averages that animal's poses, so K-means of the means groups
+    identities rather than poses.
+    """
+    if len(groups) != shapes.shape[0]:
+        raise ValueError(f"{shapes.shape[0]} shapes but {len(groups)} group labels")
+    names = sorted(set(groups))
+    index = torch.as_tensor([names.index(g) for g in groups])
+    sums = torch.zeros(len(names), *shapes.shape[1:], dtype=shapes.dtype).index_add_(0, index, shapes)
+    return sums / torch.bincount(index, minlength=len(names)).to(shapes.dtype).view(-1, 1, 1)
 
 
 @torch.no_grad()
@@ -712,7 +734,7 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
     if cfg.init_model and not Path(cfg.init_model).is_file():
         raise FileNotFoundError(f"TrainConfig.init_model={cfg.init_model!r}: no such model file")
     t0 = time.time()
-    train_set = load_images(cfg.data, "train", cfg.limit_images, progress)
+    train_set = load_images(cfg.data, "train", cfg.limit_images, progress, groups=cfg.bases_from == "identities")
     val_set = load_images(cfg.data, "val", cfg.val_images, progress)
     out.mkdir(parents=True, exist_ok=True)
     if rank == 0:
@@ -749,6 +771,8 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
                     model = stage2_start_model(cfg, out, device)
                 if model.fixed_bases is None:
                     shapes = reconstruct_all(model.to(device), train_set, device)
+                    if cfg.bases_from == "identities":
+                        shapes = group_means(shapes, train_set.groups)
                     bases = kmeans_bases(shapes, cfg.num_bases, _seed(cfg.seed, 4))
                     model = new_stage2_model(cfg, model.cpu(), bases)
                 else:
