@@ -236,3 +236,65 @@ def test_optimizer_groups_follow_the_head_lr_scales_and_the_warmup(video):
     for name in ("camera_lr_scale", "deform_lr_scale"):
         with pytest.raises(ValueError, match=name):
             dataclasses.replace(SMALL, **{name: -1.0})
+
+
+def _fake_rec(verts, cam, beta, flow):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(verts=verts, prediction=SimpleNamespace(cam=cam, beta=beta, flow=flow))
+
+
+def test_blend_is_the_running_weighted_mean_with_the_quaternion_sign_aligned():
+    g = torch.Generator().manual_seed(0)
+    n = 3
+    preds = FramePredictions(torch.zeros(n, 5, 3), torch.zeros(n, 7), torch.zeros(n, 2), torch.zeros(n, 2, 4, 4),
+                             torch.zeros(n, dtype=torch.bool), torch.zeros(n))
+    pos = torch.arange(n)
+
+    def rec():
+        q = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)
+        cam = torch.cat((torch.rand(n, 1, generator=g) + 0.5, torch.randn(n, 2, generator=g), q), 1)
+        return _fake_rec(torch.randn(n, 5, 3, generator=g), cam, torch.rand(n, 2, generator=g),
+                         torch.randn(n, 2, 4, 4, generator=g))
+
+    r1, r2 = rec(), rec()
+    preds.blend(pos, r1, torch.ones(n))
+    torch.testing.assert_close(preds.verts, r1.verts)  # blended once: exactly the prediction
+    torch.testing.assert_close(preds.cam, r1.prediction.cam)
+    r2.prediction.cam[0, 3:] = -r1.prediction.cam[0, 3:]  # frame 0: the same rotation, the other sign
+    w = torch.tensor([1.0, 3.0, 1.0])
+    preds.blend(pos, r2, w)
+    share = (w / (1 + w)).view(-1, 1, 1)
+    torch.testing.assert_close(preds.verts, (1 - share) * r1.verts + share * r2.verts)
+    torch.testing.assert_close(preds.flow, (1 - share.view(-1, 1, 1, 1)) * r1.prediction.flow
+                               + share.view(-1, 1, 1, 1) * r2.prediction.flow)
+    torch.testing.assert_close(preds.cam[:, :3], (1 - share.view(-1, 1)) * r1.prediction.cam[:, :3]
+                               + share.view(-1, 1) * r2.prediction.cam[:, :3])
+    torch.testing.assert_close(preds.cam[0, 3:], r1.prediction.cam[0, 3:])  # q and -q: no change
+    torch.testing.assert_close(preds.cam[:, 3:].norm(dim=-1), torch.ones(n))
+    assert preds.weight.tolist() == [2.0, 4.0, 2.0] and bool(preds.done.all())
+    with pytest.raises(ValueError, match="positive"):
+        preds.blend(pos, r2, torch.tensor([1.0, 0.0, 1.0]))
+
+
+def test_blended_windows_weight_every_containing_window_and_resume_exactly(video, tmp_path):
+    """blend_windows: each frame's weight is the sum of its windows' tent weights; frames of one window
+    only are that window's prediction; a run interrupted after window 0 resumes to the same result."""
+    cfg = dataclasses.replace(SMALL, blend_windows=True)
+    result = adapt(tiny_model(), video, cfg, tmp_path / "a", progress=False, write=False)
+    # windows [0, 4) and [2, 6), tents [1, 2, 2, 1]
+    assert result.after.weight.tolist() == [1.0, 2.0, 3.0, 3.0, 2.0, 1.0]
+    last = adapt(tiny_model(), video, SMALL, tmp_path / "b", progress=False, write=False)
+    for p in (0, 1, 4, 5):  # in one window only: the same as reporting from the last window
+        torch.testing.assert_close(result.after.verts[p], last.after.verts[p])
+    assert not torch.allclose(result.after.verts[2:4], last.after.verts[2:4])
+
+    def stop(window, iteration, logged):
+        if (window, iteration) == (1, 0):
+            raise KeyboardInterrupt
+
+    with pytest.raises(AdaptInterrupted):
+        adapt(tiny_model(), video, cfg, tmp_path / "c", progress=False, write=False, callback=stop)
+    resumed = adapt(tiny_model(), video, cfg, tmp_path / "c", progress=False, write=False, resume=True)
+    for name in FramePredictions.FIELDS:
+        assert torch.equal(getattr(resumed.after, name), getattr(result.after, name)), name

@@ -80,8 +80,13 @@ def test_overrides_set_loss_weights_and_settings_and_name_what_is_wrong():
     assert (c.weights.arap, c.deform_lr_scale, c.lr, c.warmup_iterations) == (0.0, 10.0, 1e-4, 5)
     assert isinstance(c.warmup_iterations, int) and c.weights.mask == base.weights.mask  # the rest unchanged
     assert with_overrides(base, "default") == base and with_overrides(base, "") == base
+    assert with_overrides(base, "blend_windows=1").blend_windows is True
+    assert with_overrides(dataclasses.replace(base, blend_windows=True), "blend_windows=0").blend_windows is False
+    with pytest.raises(ValueError, match="blend_windows='yes'"):
+        AdaptConfig(blend_windows="yes")
     for spec, match in (("arap", "not NAME=VALUE"), ("window_size=3", "unknown name 'window_size'"),
                         ("arap=x", "is not a number"), ("warmup_iterations=1.5", "not an integer"),
-                        ("arap=-1", "AdaptWeights.arap"), ("deform_lr_scale=-1", "deform_lr_scale")):  # fmt: skip
+                        ("arap=-1", "AdaptWeights.arap"), ("deform_lr_scale=-1", "deform_lr_scale"),
+                        ("blend_windows=2", "not 0 or 1")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             with_overrides(base, spec)

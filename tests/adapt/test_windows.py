@@ -2,7 +2,7 @@
 
 import pytest
 
-from vmr.adapt.windows import reporting_windows, sliding_windows
+from vmr.adapt.windows import Window, reporting_windows, sliding_windows, tent_weights
 
 
 def _spans(windows):
@@ -67,3 +67,13 @@ def test_bad_arguments_name_the_argument(args, name):
 def test_windows_that_do_not_cover_the_video_are_refused():
     with pytest.raises(ValueError, match="lie in no window"):
         reporting_windows(sliding_windows(4, 4, 1), 6)
+
+
+def test_tent_weights_peak_in_the_middle_and_cross_fade_over_an_overlap():
+    assert tent_weights(Window(0, 3, 8)) == [1.0, 2.0, 3.0, 2.0, 1.0]
+    assert tent_weights(Window(0, 0, 4)) == [1.0, 2.0, 2.0, 1.0]
+    a, b = sliding_windows(30, 20, 10)
+    wa, wb = tent_weights(a), tent_weights(b)
+    share = [wb[p - b.start] / (wa[p - a.start] + wb[p - b.start]) for p in range(b.start, a.stop)]
+    assert all(x < y for x, y in zip(share, share[1:]))  # the later window's share grows over the overlap
+    assert share[0] < 0.1 and share[-1] > 0.9

@@ -25,8 +25,9 @@ afterwards.
 
 Predictions kept for the outputs, per frame: "before" (the untuned model, no offset) and "after"
 (the model at the end of the frame's reporting window, the last that contains it, with the
-offset): verts (N, V, 3), camera vector (N, 7) (the offset applied), beta (N, N_b), texture flow
-(N, 2, H_uv, W_uv).
+offset; with ``blend_windows`` the tent-weighted mean over every window that contains it, see
+:meth:`FramePredictions.blend`): verts (N, V, 3), camera vector (N, 7) (the offset applied), beta
+(N, N_b), texture flow (N, 2, H_uv, W_uv).
 
 Checkpoints: ``out/adapt.ckpt.pt`` is written atomically after every window (model, Adam state,
 offset, the predictions so far, the log). ``resume=True`` continues after the last finished window;
@@ -68,7 +69,7 @@ from vmr.model.objective import Objective
 from .anchor import coefficient_anchor_loss, temporal_mean
 from .config import AdaptConfig
 from .losses import base_invariance_loss, derangement, texture_invariance_loss
-from .windows import Window, reporting_windows, sliding_windows
+from .windows import Window, reporting_windows, sliding_windows, tent_weights
 
 CHECKPOINT = "adapt.ckpt.pt"
 #: Settings that may differ on resume: where it runs and what is drawn of the result.
@@ -205,15 +206,17 @@ def with_camera_offset(rec: Reconstruction, offset: torch.Tensor | None) -> Reco
 @dataclass
 class FramePredictions:
     """Per-frame predictions of N frames (CPU float32): verts (N, V, 3), cam (N, 7) (offset applied
-    where there is one), beta (N, N_b), flow (N, 2, H_uv, W_uv); done (N,) bool, which frames are set."""
+    where there is one), beta (N, N_b), flow (N, 2, H_uv, W_uv); done (N,) bool, which frames are set;
+    weight (N,) the total weight blended into each frame so far (:meth:`blend`)."""
 
     verts: torch.Tensor
     cam: torch.Tensor
     beta: torch.Tensor
     flow: torch.Tensor
     done: torch.Tensor
+    weight: torch.Tensor
 
-    FIELDS = ("verts", "cam", "beta", "flow", "done")
+    FIELDS = ("verts", "cam", "beta", "flow", "done", "weight")
 
     @staticmethod
     def empty(n: int, model: CategoryModel) -> FramePredictions:
@@ -221,14 +224,46 @@ class FramePredictions:
         h, w = cfg.uv_size
         v, nb = model.template_vertices.shape[0], cfg.num_bases
         return FramePredictions(torch.zeros(n, v, 3), torch.zeros(n, 7), torch.zeros(n, nb), torch.zeros(n, 2, h, w),
-                                torch.zeros(n, dtype=torch.bool))  # fmt: skip
+                                torch.zeros(n, dtype=torch.bool), torch.zeros(n))  # fmt: skip
 
     def set(self, positions: torch.Tensor, rec: Reconstruction) -> None:
+        """Frames ``positions`` (B,) become ``rec``'s predictions (weight 1), whatever they were."""
         self.verts[positions] = rec.verts.detach().float().cpu()
         self.cam[positions] = rec.prediction.cam.detach().float().cpu()
         self.beta[positions] = rec.prediction.beta.detach().float().cpu()
         self.flow[positions] = rec.prediction.flow.detach().float().cpu()
         self.done[positions] = True
+        self.weight[positions] = 1.0
+
+    def blend(self, positions: torch.Tensor, rec: Reconstruction, weights: torch.Tensor) -> None:
+        """Blend ``rec``'s predictions of frames ``positions`` (B,) in with ``weights`` (B,) > 0.
+
+        Concretely, with W the frame's weight so far and w its new weight, x -> (W x + w x_new) / (W + w)
+        for verts, beta, flow and the camera's scale and translation; the quaternion q -> the
+        normalised W q + w s q_new, s = +-1 the sign that puts q_new on q's side (q and -q are one
+        rotation); then W -> W + w. A frame blended once is exactly its prediction, so blending
+        every window's predictions is the running weighted mean over the windows.
+        """
+        w = torch.as_tensor(weights, dtype=torch.float32).cpu()
+        if w.shape != positions.shape or not bool((w > 0).all()):
+            raise ValueError(f"weights: expected {tuple(positions.shape)} positive numbers, got {tuple(w.shape)}")
+        old = self.weight[positions]
+        a, b = (old / (old + w)), (w / (old + w))
+
+        def mix(field: torch.Tensor, new: torch.Tensor) -> torch.Tensor:
+            shape = (-1,) + (1,) * (new.dim() - 1)
+            return a.view(shape) * field[positions] + b.view(shape) * new
+
+        cam = rec.prediction.cam.detach().float().cpu()
+        q_old, q_new = self.cam[positions, 3:], cam[:, 3:]
+        sign = torch.where((q_old * q_new).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+        q = a.view(-1, 1) * q_old + b.view(-1, 1) * sign * q_new
+        self.verts[positions] = mix(self.verts, rec.verts.detach().float().cpu())
+        self.beta[positions] = mix(self.beta, rec.prediction.beta.detach().float().cpu())
+        self.flow[positions] = mix(self.flow, rec.prediction.flow.detach().float().cpu())
+        self.cam[positions] = torch.cat((mix(self.cam[:, :3], cam[:, :3]), q / q.norm(dim=-1, keepdim=True)), 1)
+        self.done[positions] = True
+        self.weight[positions] = old + w
 
     def camera(self, z_offset: float, positions=None) -> WeakPerspectiveCamera:
         cam = self.cam if positions is None else self.cam[positions]
@@ -239,19 +274,27 @@ class FramePredictions:
 
     @staticmethod
     def from_state(d: dict) -> FramePredictions:
+        d = dict(d)
+        d.setdefault("weight", d["done"].float())  # checkpoints written before blending existed
         return FramePredictions(**{k: d[k] for k in FramePredictions.FIELDS})
 
 
 @torch.no_grad()
 def predict_frames(model: CategoryModel, images: torch.Tensor, positions, offset, device,
-                   out: FramePredictions) -> None:  # fmt: skip
-    """Predict frames ``positions`` of ``images`` (N, 3, S, S) in eval mode into ``out`` (with ``offset``)."""
+                   out: FramePredictions, weights=None) -> None:  # fmt: skip
+    """Predict frames ``positions`` of ``images`` (N, 3, S, S) in eval mode into ``out`` (with ``offset``):
+    :meth:`FramePredictions.set`, or :meth:`FramePredictions.blend` with ``weights`` (one per position)."""
     was = model.training
     model.eval()
     positions = torch.as_tensor(list(positions), dtype=torch.long)
+    weights = None if weights is None else torch.as_tensor(list(weights), dtype=torch.float32)
     for s in range(0, len(positions), PREDICTION_CHUNK):
         chunk = positions[s:s + PREDICTION_CHUNK]
-        out.set(chunk, with_camera_offset(model(images[chunk].to(device)), offset))
+        rec = with_camera_offset(model(images[chunk].to(device)), offset)
+        if weights is None:
+            out.set(chunk, rec)
+        else:
+            out.blend(chunk, rec, weights[s:s + PREDICTION_CHUNK])
     model.train(was)
 
 
@@ -597,8 +640,12 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
                           f"{planned} iterations; later windows only predict their frames")  # fmt: skip
             budget["iterations"] += iterations
             budget["planned_iterations"] += planned
-            mine = [p for p in window.positions if run.reporting[p] == window.index]
-            predict_frames(model, frames.images, mine, run.offset, run.device, after)
+            if config.blend_windows:
+                predict_frames(model, frames.images, window.positions, run.offset, run.device, after,
+                               tent_weights(window))  # fmt: skip
+            else:
+                mine = [p for p in window.positions if run.reporting[p] == window.index]
+                predict_frames(model, frames.images, mine, run.offset, run.device, after)
             log.append({"window": window.index, "start": window.start, "stop": window.stop,
                         "iterations": iterations, "planned_iterations": planned, "budget_stop": cut,
                         "seconds": time.time() - tw, **{k: v / max(iterations, 1) for k, v in sums.items()}})  # fmt: skip

@@ -84,6 +84,9 @@ def add_adapt_options(sp) -> None:
                     help="the deformation (dV) head's learning rate is lr times this (1: the paper's; 0: frozen head)")
     sp.add_argument("--warmup-iterations", type=int, default=DEFAULTS.warmup_iterations,
                     help="ramp the lr linearly over the run's first N iterations (0: the paper's constant lr)")
+    sp.add_argument("--blend-windows", action=argparse.BooleanOptionalAction, default=DEFAULTS.blend_windows,
+                    help="report each frame as the tent-weighted mean of every window containing it "
+                         "(--no-blend-windows: the last window's prediction alone)")  # fmt: skip
     sp.add_argument("--time-budget-minutes", type=float, default=None,
                     help="stop iterating once this much time has passed (the window under way ends early, later "
                          "windows only predict; metrics.json's time_budget says what was cut)")
@@ -118,7 +121,7 @@ def config_from_args(args) -> AdaptConfig:
                        detach_base_invariance=args.detach_base_invariance, carry_adam_state=not args.reset_adam,
                        camera_lr_scale=args.camera_lr_scale,
                        deform_lr_scale=args.deform_lr_scale, warmup_iterations=args.warmup_iterations,
-                       anchor_radius=args.anchor_radius,
+                       anchor_radius=args.anchor_radius, blend_windows=args.blend_windows,
                        renderer=args.renderer, device=args.device, fps=args.fps,
                        display_size=args.display_size)  # fmt: skip
 

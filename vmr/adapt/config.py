@@ -124,6 +124,9 @@ class AdaptConfig:
     anchor_radius: the coefficient anchor's target is the untuned coefficients averaged over frames
     n - r .. n + r (:func:`vmr.adapt.anchor.temporal_mean`); used only when
     ``weights.coefficient_anchor > 0``.
+    blend_windows: report each frame as the tent-weighted mean of the predictions of every window
+    that contains it (:func:`vmr.adapt.windows.tent_weights`; an addition) instead of the last
+    window's alone (False), so that the reported meshes do not jump where the reporting window changes.
     """
 
     window_size: int = 50
@@ -141,6 +144,7 @@ class AdaptConfig:
     deform_lr_scale: float = 1.0
     warmup_iterations: int = 0
     anchor_radius: int = ANCHOR_RADIUS
+    blend_windows: bool = False
     renderer: str = "auto"
     device: str = "cpu"
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
@@ -174,6 +178,8 @@ class AdaptConfig:
             c = getattr(self, name)
             if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or c < 0:
                 raise ValueError(f"AdaptConfig.{name}={c!r}: expected a finite number >= 0")
+        if not isinstance(self.blend_windows, bool):
+            raise ValueError(f"AdaptConfig.blend_windows={self.blend_windows!r}: expected True or False")
         if not isinstance(self.weights, AdaptWeights):
             raise TypeError(f"AdaptConfig.weights: expected AdaptWeights, got {type(self.weights).__name__}")
         if not isinstance(self.objective, ObjectiveConfig):
@@ -219,9 +225,9 @@ class AdaptConfig:
         return AdaptConfig(**d)
 
 
-#: The numeric :class:`AdaptConfig` fields that :func:`with_overrides` may set (besides the loss weights), with their types.
+#: The numeric (and 0 / 1) :class:`AdaptConfig` fields that :func:`with_overrides` may set (besides the loss weights), with their types.
 OVERRIDABLE = {"lr": float, "camera_lr_scale": float, "deform_lr_scale": float, "warmup_iterations": int,
-               "anchor_radius": int}  # fmt: skip
+               "anchor_radius": int, "blend_windows": bool}  # fmt: skip
 
 
 def with_overrides(config: AdaptConfig, spec: str) -> AdaptConfig:
@@ -249,5 +255,9 @@ def with_overrides(config: AdaptConfig, spec: str) -> AdaptConfig:
             if not value.is_integer():
                 raise ValueError(f"{spec!r}: {name}={text!r} is not an integer")
             value = int(value)
+        elif OVERRIDABLE.get(name) is bool:
+            if value not in (0.0, 1.0):
+                raise ValueError(f"{spec!r}: {name}={text!r} is not 0 or 1")
+            value = bool(value)
         (weights if name in LOSS_NAMES else changes)[name] = value
     return dataclasses.replace(config, weights=dataclasses.replace(config.weights, **weights), **changes)

@@ -8,6 +8,10 @@ N_w is one window [0, N). Windows are half-open frame ranges in positions 0..N-1
 
 A frame covered by several windows is reported (its adapted prediction taken) from the last window
 that contains it: the model at the end of that window has seen the frame's neighbourhood longest.
+With ``AdaptConfig.blend_windows`` (an addition) it is instead the weighted mean of the predictions
+of every window that contains it, each weighted by :func:`tent_weights`: a frame moves from one
+window's model to the next gradually over their overlap instead of jumping where the reporting
+window changes.
 """
 
 from __future__ import annotations
@@ -56,6 +60,16 @@ def sliding_windows(num_frames: int, size: int, stride: int) -> list[Window]:
     starts = list(range(0, max(n - size, 0), stride))
     starts.append(max(n - size, 0))  # the clamped last window (the only one when n <= size)
     return [Window(i, s, min(s + size, n)) for i, s in enumerate(starts)]
+
+
+def tent_weights(window: Window) -> list[float]:
+    """(len(window),) weights of the window's frames in a blend: out[i] = min(i + 1, len(window) - i).
+
+    Largest in the middle, 1 at both ends, so that in the overlap of two windows each frame's share of
+    the later window grows linearly with its position.
+    """
+    n = len(window)
+    return [float(min(i + 1, n - i)) for i in range(n)]
 
 
 def reporting_windows(windows: list[Window], num_frames: int) -> list[int]:
