@@ -284,7 +284,8 @@ def test_blended_windows_weight_every_containing_window_and_resume_exactly(video
     result = adapt(tiny_model(), video, cfg, tmp_path / "a", progress=False, write=False)
     # windows [0, 4) and [2, 6), tents [1, 2, 2, 1]
     assert result.after.weight.tolist() == [1.0, 2.0, 3.0, 3.0, 2.0, 1.0]
-    last = adapt(tiny_model(), video, SMALL, tmp_path / "b", progress=False, write=False)
+    last = adapt(tiny_model(), video, dataclasses.replace(SMALL, blend_windows=False), tmp_path / "b",
+                 progress=False, write=False)  # fmt: skip
     for p in (0, 1, 4, 5):  # in one window only: the same as reporting from the last window
         torch.testing.assert_close(result.after.verts[p], last.after.verts[p])
     assert not torch.allclose(result.after.verts[2:4], last.after.verts[2:4])

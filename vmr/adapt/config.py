@@ -125,8 +125,11 @@ class AdaptConfig:
     n - r .. n + r (:func:`vmr.adapt.anchor.temporal_mean`); used only when
     ``weights.coefficient_anchor > 0``.
     blend_windows: report each frame as the tent-weighted mean of the predictions of every window
-    that contains it (:func:`vmr.adapt.windows.tent_weights`; an addition) instead of the last
-    window's alone (False), so that the reported meshes do not jump where the reporting window changes.
+    that contains it (:func:`vmr.adapt.windows.tent_weights`; an addition, the default) instead of
+    the last window's alone (False), so that the reported meshes do not jump where the reporting
+    window changes. Measured (docs/demo_ablation.md): the vertices' second difference fell on the
+    demo (0.00293 -> 0.00255), flamingo (0.00598 -> 0.00569) and horse (0.00272 -> 0.00264) videos;
+    the Chamfer moved by +0.0020, -0.0002 and +0.0001.
     """
 
     window_size: int = 50
@@ -144,7 +147,7 @@ class AdaptConfig:
     deform_lr_scale: float = 1.0
     warmup_iterations: int = 0
     anchor_radius: int = ANCHOR_RADIUS
-    blend_windows: bool = False
+    blend_windows: bool = True
     renderer: str = "auto"
     device: str = "cpu"
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
