@@ -4,6 +4,7 @@ K-means bases, both stages end to end, and the gloo DDP run equal to one process
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 import torch
@@ -73,6 +74,14 @@ def test_identity_labels_follow_the_images(tmp_path):
     both = concatenate([s, sub])
     assert both.groups == s.groups + sub.groups
     assert concatenate([s, load_images(tmp_path, "train", progress=False)]).groups is None
+    index = tmp_path / "index.json"
+    data = json.loads(index.read_text())
+    for sample in data["samples"]:
+        del sample["asset"]
+    index.write_text(json.dumps(data))
+    assert load_images(tmp_path, "train", progress=False).groups is None  # no labels needed unless asked
+    with pytest.raises(ValueError, match="no identity label"):
+        load_images(tmp_path, "train", progress=False, groups=True)
 
 
 def test_flip_mirrors_image_mask_and_keypoints(tiny_collection):

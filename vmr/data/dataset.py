@@ -156,16 +156,21 @@ class RenderedCollection(_Reader):
             samples = [s for s in samples if s["asset"] in set(assets)]
         # without ground truth keep only what identifies a sample (no asset, no pose time)
         self.samples = samples if ground_truth else [{"id": s["id"], "split": s["split"]} for s in samples]
-        self._identities = [str(s["asset"]) for s in samples]
+        self._identities = [s.get("asset") for s in samples]
         self.split = split
 
     def identities(self) -> list[str]:
         """Each sample's identity label (its asset's name), in sample order, with or without ground truth.
 
         A grouping label only (which images show the same animal), never a camera, pose or mesh:
-        training may use it to group images (``TrainConfig.bases_from="identities"``).
+        training may use it to group images (``TrainConfig.bases_from="identities"``). ValueError when
+        the collection's index records none.
         """
-        return list(self._identities)
+        missing = sum(a is None for a in self._identities)
+        if missing:
+            raise ValueError(f"{self.root}: {missing} of {len(self._identities)} samples have no identity label "
+                             f"('asset' in index.json); group by images instead (bases_from='images')")  # fmt: skip
+        return [str(a) for a in self._identities]
 
     def __len__(self) -> int:
         return len(self.samples)
