@@ -277,6 +277,30 @@ def test_blend_is_the_running_weighted_mean_with_the_quaternion_sign_aligned():
         preds.blend(pos, r2, torch.tensor([1.0, 0.0, 1.0]))
 
 
+def test_blend_keeps_the_heavier_rotation_where_the_windows_disagree():
+    """Rotations more than BLEND_MAX_DEGREES apart are not averaged: the heavier one stands."""
+    from vmr.adapt.adapt import BLEND_MAX_DEGREES
+
+    n = 2
+    preds = FramePredictions(torch.zeros(n, 5, 3), torch.zeros(n, 7), torch.zeros(n, 2), torch.zeros(n, 2, 4, 4),
+                             torch.zeros(n, dtype=torch.bool), torch.zeros(n))
+    pos = torch.arange(n)
+    first = azimuth_quaternion(0.0).expand(n, 4)
+    turned = azimuth_quaternion(BLEND_MAX_DEGREES + 30).expand(n, 4)
+
+    def rec(q):
+        return _fake_rec(torch.zeros(n, 5, 3), torch.cat((torch.ones(n, 3), q), 1), torch.zeros(n, 2),
+                         torch.zeros(n, 2, 4, 4))
+
+    preds.blend(pos, rec(first), torch.tensor([3.0, 1.0]))
+    preds.blend(pos, rec(turned), torch.tensor([1.0, 3.0]))
+    torch.testing.assert_close(preds.cam[0, 3:], first[0])  # the first window weighs more here
+    torch.testing.assert_close(preds.cam[1, 3:], turned[1])  # and the second here
+    near = azimuth_quaternion(BLEND_MAX_DEGREES - 10).expand(n, 4)
+    preds.blend(pos, rec(near), torch.tensor([4.0, 4.0]))  # close enough to the current one: averaged
+    assert not torch.allclose(preds.cam[0, 3:], first[0]) and not torch.allclose(preds.cam[0, 3:], near[0])
+
+
 def test_blended_windows_weight_every_containing_window_and_resume_exactly(video, tmp_path):
     """blend_windows: each frame's weight is the sum of its windows' tent weights; frames of one window
     only are that window's prediction; a run interrupted after window 0 resumes to the same result."""

@@ -203,6 +203,10 @@ def with_camera_offset(rec: Reconstruction, offset: torch.Tensor | None) -> Reco
 # ------------------------------------------------------------------------------ predictions
 
 
+#: :meth:`FramePredictions.blend` averages two camera rotations at most this far apart (degrees).
+BLEND_MAX_DEGREES = 60.0
+
+
 @dataclass
 class FramePredictions:
     """Per-frame predictions of N frames (CPU float32): verts (N, V, 3), cam (N, 7) (offset applied
@@ -241,8 +245,10 @@ class FramePredictions:
         Concretely, with W the frame's weight so far and w its new weight, x -> (W x + w x_new) / (W + w)
         for verts, beta, flow and the camera's scale and translation; the quaternion q -> the
         normalised W q + w s q_new, s = +-1 the sign that puts q_new on q's side (q and -q are one
-        rotation); then W -> W + w. A frame blended once is exactly its prediction, so blending
-        every window's predictions is the running weighted mean over the windows.
+        rotation), where the two rotations are at most :data:`BLEND_MAX_DEGREES` apart; further apart
+        (the windows disagree, e.g. one sees the animal from behind) there is no meaningful mean and
+        q becomes q_new if w > W, else stays. Then W -> W + w. A frame blended once is exactly its
+        prediction, so blending every window's predictions is the running weighted mean over the windows.
         """
         w = torch.as_tensor(weights, dtype=torch.float32).cpu()
         if w.shape != positions.shape or not bool((w > 0).all()):
@@ -256,8 +262,12 @@ class FramePredictions:
 
         cam = rec.prediction.cam.detach().float().cpu()
         q_old, q_new = self.cam[positions, 3:], cam[:, 3:]
-        sign = torch.where((q_old * q_new).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+        dot = (q_old * q_new).sum(-1, keepdim=True)
+        sign = torch.where(dot < 0, -1.0, 1.0)
         q = a.view(-1, 1) * q_old + b.view(-1, 1) * sign * q_new
+        apart = torch.rad2deg(2 * torch.arccos(dot.abs().clamp(max=1.0))) > BLEND_MAX_DEGREES
+        far = (old > 0).view(-1, 1) & apart
+        q = torch.where(far, torch.where((w > old).view(-1, 1), q_new, q_old), q)
         self.verts[positions] = mix(self.verts, rec.verts.detach().float().cpu())
         self.beta[positions] = mix(self.beta, rec.prediction.beta.detach().float().cpu())
         self.flow[positions] = mix(self.flow, rec.prediction.flow.detach().float().cpu())
