@@ -302,15 +302,15 @@ def test_blend_keeps_the_heavier_rotation_where_the_windows_disagree():
 
 
 def test_blended_windows_weight_every_containing_window_and_resume_exactly(video, tmp_path):
-    """blend_windows: each frame's weight is the sum of its windows' tent weights; frames of one window
-    only are that window's prediction; a run interrupted after window 0 resumes to the same result."""
+    """blend_windows: each frame's weights sum to 1; frames that one window alone reports are that
+    window's prediction; a run interrupted after window 0 resumes to the same result."""
     cfg = dataclasses.replace(SMALL, blend_windows=True)
     result = adapt(tiny_model(), video, cfg, tmp_path / "a", progress=False, write=False)
-    # windows [0, 4) and [2, 6), tents [1, 2, 2, 1]
-    assert result.after.weight.tolist() == [1.0, 2.0, 3.0, 3.0, 2.0, 1.0]
+    # windows [0, 4) and [2, 6): window 1 reports 2..5 and shares 2, 3 with window 0
+    torch.testing.assert_close(result.after.weight, torch.ones(6))
     last = adapt(tiny_model(), video, dataclasses.replace(SMALL, blend_windows=False), tmp_path / "b",
                  progress=False, write=False)  # fmt: skip
-    for p in (0, 1, 4, 5):  # in one window only: the same as reporting from the last window
+    for p in (0, 1, 4, 5):  # reported by one window alone: the same as the last-window report
         torch.testing.assert_close(result.after.verts[p], last.after.verts[p])
     assert not torch.allclose(result.after.verts[2:4], last.after.verts[2:4])
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from vmr.adapt.windows import Window, reporting_windows, sliding_windows, tent_weights
+from vmr.adapt.windows import fade_weights, reporting_windows, sliding_windows
 
 
 def _spans(windows):
@@ -69,11 +69,19 @@ def test_windows_that_do_not_cover_the_video_are_refused():
         reporting_windows(sliding_windows(4, 4, 1), 6)
 
 
-def test_tent_weights_peak_in_the_middle_and_cross_fade_over_an_overlap():
-    assert tent_weights(Window(0, 3, 8)) == [1.0, 2.0, 3.0, 2.0, 1.0]
-    assert tent_weights(Window(0, 0, 4)) == [1.0, 2.0, 2.0, 1.0]
-    a, b = sliding_windows(30, 20, 10)
-    wa, wb = tent_weights(a), tent_weights(b)
-    share = [wb[p - b.start] / (wa[p - a.start] + wb[p - b.start]) for p in range(b.start, a.stop)]
-    assert all(x < y for x, y in zip(share, share[1:]))  # the later window's share grows over the overlap
-    assert share[0] < 0.1 and share[-1] > 0.9
+def test_fade_weights_cross_fade_each_reported_stretch_from_the_previous_window():
+    windows = sliding_windows(70, 20, 10)  # the demo's: [0, 20), [10, 30), ..., [50, 70)
+    fade = fade_weights(windows, 70)
+    total = [sum(f.get(p, 0.0) for f in fade) for p in range(70)]
+    assert all(abs(x - 1.0) < 1e-12 for x in total) and all(v > 0 for f in fade for v in f.values())
+    assert fade[0] == {**{p: 1.0 for p in range(10)}, **{p: 1 - (p - 9) / 11 for p in range(10, 20)}}
+    own = [fade[1][p] for p in range(10, 20)]
+    assert all(x < y for x, y in zip(own, own[1:])) and own[0] < 0.1 and own[-1] > 0.9
+    # the clamped last window reports 50..69; window 4 [40, 60) shares 50..59, so 60..69 are its alone
+    assert [fade[5][p] for p in range(60, 70)] == [1.0] * 10 and set(fade[4]) == set(range(40, 60))
+    assert fade_weights(sliding_windows(5, 8, 2), 5) == [{p: 1.0 for p in range(5)}]  # one window
+    # every frame is mixed from at most two consecutive windows, the later being its reporting window
+    reporting = reporting_windows(windows, 70)
+    for p in range(70):
+        ks = [k for k, f in enumerate(fade) if p in f]
+        assert ks[-1] == reporting[p] and len(ks) <= 2 and (len(ks) == 1 or ks[0] == ks[1] - 1)

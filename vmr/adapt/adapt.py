@@ -25,8 +25,8 @@ afterwards.
 
 Predictions kept for the outputs, per frame: "before" (the untuned model, no offset) and "after"
 (the model at the end of the frame's reporting window, the last that contains it, with the
-offset; with ``blend_windows`` the tent-weighted mean over every window that contains it, see
-:meth:`FramePredictions.blend`): verts (N, V, 3), camera vector (N, 7) (the offset applied), beta
+offset; with ``blend_windows`` a cross-fade from the previous reporting window's model to that one
+over the frames it reports, :func:`vmr.adapt.windows.fade_weights` and :meth:`FramePredictions.blend`): verts (N, V, 3), camera vector (N, 7) (the offset applied), beta
 (N, N_b), texture flow (N, 2, H_uv, W_uv).
 
 Checkpoints: ``out/adapt.ckpt.pt`` is written atomically after every window (model, Adam state,
@@ -69,7 +69,7 @@ from vmr.model.objective import Objective
 from .anchor import coefficient_anchor_loss, temporal_mean
 from .config import AdaptConfig
 from .losses import base_invariance_loss, derangement, texture_invariance_loss
-from .windows import Window, reporting_windows, sliding_windows, tent_weights
+from .windows import Window, fade_weights, reporting_windows, sliding_windows
 
 CHECKPOINT = "adapt.ckpt.pt"
 #: Settings that may differ on resume: where it runs and what is drawn of the result.
@@ -420,6 +420,7 @@ class _Run:
         self.untuned_beta: torch.Tensor | None = None  # (N, N_b), set by adapt() from the untuned predictions
         self.windows = sliding_windows(len(frames), config.window_size, config.stride)
         self.reporting = reporting_windows(self.windows, len(frames))
+        self.fade = fade_weights(self.windows, len(frames))
         self.withheld = torch.tensor([config.is_withheld(f) for f in frames.frame_indices], dtype=torch.bool)
         self.optimizer = self.new_optimizer()
 
@@ -651,8 +652,9 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
             budget["iterations"] += iterations
             budget["planned_iterations"] += planned
             if config.blend_windows:
-                predict_frames(model, frames.images, window.positions, run.offset, run.device, after,
-                               tent_weights(window))  # fmt: skip
+                fade = run.fade[window.index]
+                predict_frames(model, frames.images, list(fade), run.offset, run.device, after,
+                               list(fade.values()))  # fmt: skip
             else:
                 mine = [p for p in window.positions if run.reporting[p] == window.index]
                 predict_frames(model, frames.images, mine, run.offset, run.device, after)

@@ -85,7 +85,7 @@ def add_adapt_options(sp) -> None:
     sp.add_argument("--warmup-iterations", type=int, default=DEFAULTS.warmup_iterations,
                     help="ramp the lr linearly over the run's first N iterations (0: the paper's constant lr)")
     sp.add_argument("--blend-windows", action=argparse.BooleanOptionalAction, default=DEFAULTS.blend_windows,
-                    help="report each frame as the tent-weighted mean of every window containing it "
+                    help="cross-fade each window's reported frames from the previous window's prediction to its own "
                          "(--no-blend-windows: the last window's prediction alone)")  # fmt: skip
     sp.add_argument("--time-budget-minutes", type=float, default=None,
                     help="stop iterating once this much time has passed (the window under way ends early, later "

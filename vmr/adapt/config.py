@@ -124,12 +124,10 @@ class AdaptConfig:
     anchor_radius: the coefficient anchor's target is the untuned coefficients averaged over frames
     n - r .. n + r (:func:`vmr.adapt.anchor.temporal_mean`); used only when
     ``weights.coefficient_anchor > 0``.
-    blend_windows: report each frame as the tent-weighted mean of the predictions of every window
-    that contains it (:func:`vmr.adapt.windows.tent_weights`; an addition, the default) instead of
-    the last window's alone (False), so that the reported meshes do not jump where the reporting
-    window changes. Measured (docs/demo_ablation.md): the vertices' second difference fell on the
-    demo (0.00293 -> 0.00255), flamingo (0.00598 -> 0.00569) and horse (0.00272 -> 0.00264) videos;
-    the Chamfer moved by +0.0020, -0.0002 and +0.0001.
+    blend_windows: cross-fade each window's reported frames from the previous reporting window's
+    prediction to its own (:func:`vmr.adapt.windows.fade_weights`; an addition, the default) instead
+    of reporting the last window's alone (False), so that the reported meshes do not jump where the
+    reporting window changes (docs/demo_ablation.md, tenth session).
     """
 
     window_size: int = 50

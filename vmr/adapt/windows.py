@@ -8,10 +8,11 @@ N_w is one window [0, N). Windows are half-open frame ranges in positions 0..N-1
 
 A frame covered by several windows is reported (its adapted prediction taken) from the last window
 that contains it: the model at the end of that window has seen the frame's neighbourhood longest.
-With ``AdaptConfig.blend_windows`` (an addition) it is instead the weighted mean of the predictions
-of every window that contains it, each weighted by :func:`tent_weights`: a frame moves from one
-window's model to the next gradually over their overlap instead of jumping where the reporting
-window changes.
+With ``AdaptConfig.blend_windows`` (an addition) the frames a window reports are instead a
+cross-fade from the previous reporting window's model to this one's (:func:`fade_weights`): over
+each window's reported frames the share of its own prediction grows linearly from about 0 to about
+1, so the reported meshes do not jump where the reporting window changes. Only those two models
+are mixed, both of which were adapted on windows that contain the frame.
 """
 
 from __future__ import annotations
@@ -62,14 +63,26 @@ def sliding_windows(num_frames: int, size: int, stride: int) -> list[Window]:
     return [Window(i, s, min(s + size, n)) for i, s in enumerate(starts)]
 
 
-def tent_weights(window: Window) -> list[float]:
-    """(len(window),) weights of the window's frames in a blend: out[i] = min(i + 1, len(window) - i).
+def fade_weights(windows: list[Window], num_frames: int) -> list[dict[int, float]]:
+    """Per window, {frame position: weight} of its predictions in the cross-fade (module docstring).
 
-    Largest in the middle, 1 at both ends, so that in the overlap of two windows each frame's share of
-    the later window grows linearly with its position.
+    Concretely, with S_k the positions that window k reports (:func:`reporting_windows`) and window
+    k - 1 also contains, L = |S_k| and i a position's rank in S_k: window k gives those frames
+    t = (i + 1) / (L + 1) and window k - 1 gives them 1 - t; every other frame window k reports (all
+    of window 0's; those of a clamped last window past window k - 1's end) gets weight 1 from window
+    k alone. So every weight is > 0 and a frame's weights sum to 1.
     """
-    n = len(window)
-    return [float(min(i + 1, n - i)) for i in range(n)]
+    reporting = reporting_windows(windows, num_frames)
+    out: list[dict[int, float]] = [{} for _ in windows]
+    for k, w in enumerate(windows):
+        mine = [p for p in w.positions if reporting[p] == k]
+        shared = [p for p in mine if k > 0 and windows[k - 1].start <= p < windows[k - 1].stop]
+        for p in mine:
+            out[k][p] = 1.0
+        for i, p in enumerate(shared):
+            t = (i + 1) / (len(shared) + 1)
+            out[k][p], out[k - 1][p] = t, 1.0 - t
+    return out
 
 
 def reporting_windows(windows: list[Window], num_frames: int) -> list[int]:
