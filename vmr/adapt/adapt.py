@@ -26,7 +26,8 @@ afterwards.
 Predictions kept for the outputs, per frame: "before" (the untuned model, no offset) and "after"
 (the model at the end of the frame's reporting window, the last that contains it, with the
 offset; with ``blend_windows`` a cross-fade from the previous reporting window's model to that one
-over the frames it reports, :func:`vmr.adapt.windows.fade_weights` and :meth:`FramePredictions.blend`): verts (N, V, 3), camera vector (N, 7) (the offset applied), beta
+over the frames it reports, :func:`vmr.adapt.windows.fade_weights` and
+:meth:`FramePredictions.blend`): verts (N, V, 3), camera vector (N, 7) (the offset applied), beta
 (N, N_b), texture flow (N, 2, H_uv, W_uv).
 
 Checkpoints: ``out/adapt.ckpt.pt`` is written atomically after every window (model, Adam state,

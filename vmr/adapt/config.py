@@ -226,7 +226,8 @@ class AdaptConfig:
         return AdaptConfig(**d)
 
 
-#: The numeric (and 0 / 1) :class:`AdaptConfig` fields that :func:`with_overrides` may set (besides the loss weights), with their types.
+#: The :class:`AdaptConfig` fields that :func:`with_overrides` may set besides the loss weights, with
+#: their types (a bool is given as 0 or 1).
 OVERRIDABLE = {"lr": float, "camera_lr_scale": float, "deform_lr_scale": float, "warmup_iterations": int,
                "anchor_radius": int, "blend_windows": bool}  # fmt: skip
 

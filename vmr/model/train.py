@@ -7,8 +7,8 @@ Bases: the stage-1 network reconstructs the training images and K-means groups t
 N_b bases (``bases_from="images"``, the paper's), or groups the mean mesh of each identity of the
 collection (``"identities"``, an addition: each animal's poses averaged first, so that the bases
 span animals rather than poses such as a bird's wing phases; it reads the collection's identity
-labels, never a camera or mesh). Stage 2 (ACMR): the stage-1 weights (but the basis and deformation heads, whose shapes
-change), the bases frozen; a warm-up without dV and ARAP with the camera loss on, then the
+labels, never a camera or mesh). Stage 2 (ACMR): the stage-1 weights (but the basis and
+deformation heads, whose shapes change), the bases frozen; a warm-up without dV and ARAP with the camera loss on, then the
 canonical keypoint map is computed and everything trains (asymmetric dV, ARAP, keypoints from the
 map, recomputed every epoch on at most ``keypoint_map_images`` images).
 
