@@ -193,6 +193,8 @@ def test_errors_are_one_line(files, tmp_path, capsys, monkeypatch):
         (["--checkpoint", tmp_path / "none.pt", image], "none.pt: no such file"),
         (["--checkpoint", model, tmp_path / "missing.png"], "missing.png: no such file"),
         (["--checkpoint", model, bad], "cannot read image"),
+        (["--checkpoint", model, tmp_path], "is a folder"),
+        (["--checkpoint", model, image, "--box", "5000,5000,6000,6000"], "lies outside image"),
         (["--checkpoint", model, image, "--mask", small], "must match"),
         (["--checkpoint", model, image, "--mask", mask, mask], "2 masks for 1 images"),
         (["--checkpoint", bad, image], "cannot load a model"),

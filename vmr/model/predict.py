@@ -190,6 +190,8 @@ def read_inputs(images, masks=None, boxes=None) -> list[InputImage]:
         raise ValueError("give --mask or --box, not both")
     out = []
     for i, path in enumerate(images):
+        if path.is_dir():
+            raise ValueError(f"image {path} is a folder: give image files (e.g. {path}/*.png)")
         if not path.is_file():
             raise FileNotFoundError(f"image {path}: no such file")
         rgb = read_rgb(path)  # ValueError "cannot read image ..." when it does not decode
@@ -207,6 +209,10 @@ def read_inputs(images, masks=None, boxes=None) -> list[InputImage]:
             inp.mask = m
         elif boxes:
             inp.box = boxes[0] if len(boxes) == 1 else boxes[i]
+            x0, y0, x1, y1 = inp.box
+            h, w = rgb.shape[:2]
+            if x1 <= -0.5 or y1 <= -0.5 or x0 >= w - 0.5 or y0 >= h - 0.5:
+                raise ValueError(f"--box {x0:g},{y0:g},{x1:g},{y1:g} lies outside image {path} ({w}x{h}, W x H)")
         out.append(inp)
     return out
 
