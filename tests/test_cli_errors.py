@@ -214,6 +214,29 @@ def test_bad_or_unusable_device(capsys, tmp_path, files, device, words):
     assert not (tmp_path / "o").exists()
 
 
+# every command with --device; the other arguments are only what parsing needs (the device is checked first)
+DEVICE_COMMANDS = {
+    "predict": ["--category", "bird", "x.png"],
+    "evaluate": ["--checkpoint", "m.pt", "--data", "d"],
+    "train": ["--data", "d"],
+    "adapt": ["--category", "bird", "--video", "v"],
+    "adapt-many": ["--category", "bird", "--video", "v"],
+    "evaluate-video": ["--checkpoint", "acmr-vid=m.pt", "--video", "v"],
+    "demo": [],
+    "fit": [],
+    "bench": [],
+    "train-segmenter": ["--data", "d"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(DEVICE_COMMANDS))
+def test_every_command_checks_its_device_first(capsys, tmp_path, command):
+    out = [] if command == "evaluate" else ["--out", str(tmp_path / "o")]  # evaluate writes no folder
+    rc, _, err = run(capsys, command, *DEVICE_COMMANDS[command], "--device", "gpu", *out)
+    assert_one_line_error(rc, err, "device 'gpu'", "not a torch device")
+    assert not (tmp_path / "o").exists()
+
+
 def test_output_folder_that_is_a_file(capsys, tmp_path):
     out = tmp_path / "file"
     out.write_text("")

@@ -318,6 +318,10 @@ def main(argv: list[str] | None = None) -> int:
     created = _new_dirs(getattr(args, "out", None))
     try:
         configure_threads(args.threads)
+        if getattr(args, "device", None) is not None:  # every command's --device, checked before any work
+            from renderers.auto import check_device
+
+            check_device(args.device)
         return int(args.func(args) or 0)
     except Interrupted as exc:
         _remove_if_empty(created)
