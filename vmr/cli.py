@@ -25,6 +25,7 @@ import platform  # noqa: E402
 import shlex  # noqa: E402
 import sys  # noqa: E402
 import traceback  # noqa: E402
+import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from .errors import USER_ERRORS, Interrupted, one_line  # noqa: E402
@@ -306,6 +307,21 @@ def _command_name(args) -> str:
     return " ".join(p for p in parts if p)
 
 
+_PYTHON_FORMATWARNING = warnings.formatwarning
+
+
+def _plain_user_warnings(prog: str) -> None:
+    """Show the project's own warnings (``UserWarning``) as ``prog: warning: message``, without the source line;
+    every other warning keeps Python's format."""
+
+    def fmt(message, category, filename, lineno, line=None):
+        if category is UserWarning:
+            return f"{prog}: warning: {message}\n"
+        return _PYTHON_FORMATWARNING(message, category, filename, lineno, line)
+
+    warnings.formatwarning = fmt
+
+
 def _resume_hint(argv: list[str]) -> str:
     return "vmr " + shlex.join(argv if "--resume" in argv else [*argv, "--resume"])
 
@@ -315,6 +331,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get("VMR_DEBUG", "").strip() not in ("", "0")
     prog = _command_name(args)
+    if not debug:
+        _plain_user_warnings(prog)
     created = _new_dirs(getattr(args, "out", None))
     try:
         configure_threads(args.threads)

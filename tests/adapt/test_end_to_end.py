@@ -168,3 +168,15 @@ def test_davis_layout_finds_its_annotations_and_names_masks_like_the_frames(tmp_
     assert got_names == names and len(items) == 2
     assert [m.shape for m in gt] == [(H, W)] * 2
     assert items[0]["image"].shape == (3, TINY_IMAGE_SIZE, TINY_IMAGE_SIZE)
+
+
+def test_frames_without_masks_stop_the_run_or_are_skipped_with_the_flag(tmp_path):
+    from vmr.adapt.cli import open_video
+
+    frames, masks, names = write_video(tmp_path, 3, ["00000", "00001", "00002"])
+    (masks / "00001.png").unlink()
+    with pytest.raises(ValueError, match="has no mask.*--skip-frames-without-mask"):
+        open_video(frames, masks, TINY_IMAGE_SIZE)
+    with pytest.warns(UserWarning, match="skipped 1"):
+        items, got_names, gt = open_video(frames, masks, TINY_IMAGE_SIZE, skip_unmasked=True)
+    assert got_names == ["00000", "00002"] and len(items) == len(gt) == 2

@@ -45,6 +45,9 @@ def add_adapt_command(sub) -> argparse.ArgumentParser:
                     help="folder of mask PNGs, one per frame (needed for real videos; DAVIS frames find theirs)")
     sp.add_argument("--segmenter", default=None,
                     help="segmenter checkpoint (vmr train-segmenter) that makes the masks when --masks is not given")
+    sp.add_argument("--skip-frames-without-mask", action="store_true",
+                    help="drop frames whose mask is missing, empty or unreadable (listed in a warning) instead of "
+                         "stopping at the first")
     sp.add_argument("--out", required=True, help="output folder (checkpoint and outputs)")
     sp.add_argument("--resume", action="store_true", help="continue the run in --out after its last finished window")
     add_adapt_options(sp)
@@ -135,8 +138,11 @@ def davis_annotations(frames: Path) -> Path | None:
     return masks if masks.is_dir() else None
 
 
-def open_video(video, masks, size: int, segmenter=None, mask_dir=None):
+def open_video(video, masks, size: int, segmenter=None, mask_dir=None, skip_unmasked: bool = False):
     """(items, names, full-frame masks or None) of ``--video`` / ``--masks`` (module docstring).
+
+    ``skip_unmasked`` drops a real video's frames without a usable mask (:class:`vmr.data.RealVideo`'s
+    ``on_error="skip"``); otherwise the first such frame is an error.
 
     Without masks (and no DAVIS annotations), ``segmenter`` (a ``vmr train-segmenter`` checkpoint)
     writes them into ``mask_dir``; those masks are predictions, so no ground-truth masks are returned.
@@ -169,7 +175,8 @@ def open_video(video, masks, size: int, segmenter=None, mask_dir=None):
         predicted = True
     if not Path(masks).is_dir():
         raise FileNotFoundError(f"--masks {masks}: no such folder")
-    reader = RealVideo(video, masks, size=size)
+    reader = RealVideo(video, masks, size=size, on_error="skip" if skip_unmasked else "raise",
+                       skip_hint="--skip-frames-without-mask drops such frames")
     if video.is_dir():
         files = list_images(video)
         names = [files[i].stem for i in reader.frame_indices]
@@ -193,7 +200,8 @@ def cmd_adapt(args) -> int:
         raise ValueError(f"--image-size {args.image_size}: expected >= 32")
     model = load_predictor_model(path, "cpu")
     size = int(args.image_size or (getattr(model, "meta", {}) or {}).get("image_size") or DEFAULT_IMAGE_SIZE)
-    items, names, gt = open_video(args.video, args.masks, size, args.segmenter, Path(args.out) / "segmenter_masks")
+    items, names, gt = open_video(args.video, args.masks, size, args.segmenter, Path(args.out) / "segmenter_masks",
+                                  args.skip_frames_without_mask)
     out = Path(args.out)
     if out.exists() and (out / "adapt.ckpt.pt").exists() and not args.resume:
         raise FileExistsError(f"--out {out} holds an adaptation checkpoint: pass --resume to continue it, or "

@@ -102,6 +102,7 @@ class RealVideo(torch.utils.data.Dataset):
         size: S of the square crops.
         padding: crop padding fraction (the project's rule, 0.15).
         on_error: "raise" or "skip" (see the module docstring).
+        skip_hint: how the caller drops bad frames, appended to the "raise" error (a command names its flag).
         name: a name for reports (default: the frames' folder or file stem).
         category: the animal's category ("bird", "quadruped"; "" = unknown): the items' ``category``
             and the default keypoint list.
@@ -110,14 +111,15 @@ class RealVideo(torch.utils.data.Dataset):
 
     def __init__(self, frames, masks, keypoints=None, keypoint_names: list[str] | None = None, size: int = 128,
                  padding: float = DEFAULT_PADDING, on_error: str = "raise", name: str | None = None,
-                 category: str = "", transform=None):  # fmt: skip
+                 category: str = "", transform=None,
+                 skip_hint: str = "pass on_error='skip' to drop such frames"):  # fmt: skip
         if on_error not in ("raise", "skip"):
             raise ValueError(f"on_error={on_error!r}: expected 'raise' or 'skip'")
         if category and category not in KEYPOINT_NAMES:
             raise ValueError(f"category={category!r}: expected one of {sorted(KEYPOINT_NAMES)} or ''")
         if transform is not None and not callable(transform):
             raise TypeError(f"transform must be callable (item -> item); got {type(transform).__name__}")
-        self.size, self.padding, self.on_error = int(size), float(padding), on_error
+        self.size, self.padding, self.on_error, self.skip_hint = int(size), float(padding), on_error, skip_hint
         self.category, self.transform = category, transform
         frames, masks = Path(frames), Path(masks)
         self.name = name or frames.stem
@@ -180,7 +182,7 @@ class RealVideo(torch.utils.data.Dataset):
 
     def _problem(self, idx: int, reason: str) -> None:
         if self.on_error == "raise":
-            raise ValueError(reason + " (pass on_error='skip' to drop such frames)")
+            raise ValueError(f"{reason} ({self.skip_hint})")
         self.skipped.append((idx, reason))
 
     @classmethod
