@@ -2,6 +2,7 @@
 resume, determinism, the dataset reader, and Mitsuba's alpha against the z-buffer."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -128,6 +129,15 @@ def test_splits_holdout_resume_determinism_dataset(tmp_path):
     assert item["keypoints"].shape == (14, 3) and item["gt_wp_quaternion"].shape == (4,)
     assert item["gt_vertices"].shape[1] == 3 and item["gt_faces"].dtype == torch.int64
     assert len(RenderedCollection(tmp_path / "a", split="test")) >= 3
+
+
+@pytest.mark.parametrize("change, words", [({"n": 0}, "n=0"), ({"size": 7}, "size=7"),
+                                           ({"hold_out": ["toy", "horse"]}, "['horse'] names none of the assets")])
+def test_settings_that_make_no_images_are_refused_before_writing(tmp_path, change, words):
+    cfg = CollectionConfig(**{**CollectionConfig(assets=["toy"], n=2, size=32, renderer="fast").to_dict(), **change})
+    with pytest.raises(ValueError, match=re.escape(words)):
+        write_collection(cfg, tmp_path / "c", meshes={"toy": toy_bird("toy")}, progress=False)
+    assert not (tmp_path / "c").exists()
 
 
 def test_mitsuba_alpha_matches_zbuffer():

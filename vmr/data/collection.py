@@ -72,6 +72,7 @@ from vmr.data.types import SPLITS
 
 #: Fractions of a clip's timeline reserved for each split (in this order along the clip).
 SPLIT_TIMELINE = {"train": (0.0, 0.8), "val": (0.8, 0.9), "test": (0.9, 1.0)}
+MIN_SIZE = 8  # the smallest crop or frame side in pixels
 
 
 @dataclass
@@ -99,6 +100,13 @@ class ViewConfig:
     def to_dict(self) -> dict:
         """The config as plain JSON values (tuples become lists), as stored in config.json / index.json."""
         return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def check(self) -> None:
+        """ValueError naming the first setting that cannot make images (run before anything is written)."""
+        for name in ("size", "frame_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < MIN_SIZE:
+                raise ValueError(f"{name}={v!r}: expected an integer >= {MIN_SIZE} (pixels)")
 
 
 @dataclass
@@ -416,6 +424,9 @@ def write_collection(cfg: CollectionConfig, out, data_root=None, progress: bool 
 
     from vmr.data.backgrounds import make_background_source
 
+    cfg.check()
+    if isinstance(cfg.n, bool) or not isinstance(cfg.n, int) or cfg.n < 1:
+        raise ValueError(f"n={cfg.n!r}: expected a positive number of samples")
     out = Path(out)
     cfg_d = cfg.to_dict()
     cfg_path = out / "config.json"
@@ -424,8 +435,11 @@ def write_collection(cfg: CollectionConfig, out, data_root=None, progress: bool 
         if old != cfg_d:
             diff = sorted(k for k in set(old) | set(cfg_d) if old.get(k) != cfg_d.get(k))
             raise ValueError(f"{out} holds a collection made with another config (differs in {diff}); "
-                             "use another --out or pass overwrite")  # fmt: skip
+                             "use another --out or pass --overwrite (overwrite=True)")  # fmt: skip
     names = expand_assets(cfg.assets)
+    unmatched = [h for h in cfg.hold_out if h.strip() and not any(is_held_out(n, [h]) for n in names)]
+    if unmatched:
+        raise ValueError(f"hold_out {unmatched} names none of the assets {sorted({bare_name(n) for n in names})}")
     meshes = meshes or {}
     prepared = {n: prepare_asset(n, data_root, meshes.get(n)) for n in names}
     bg_source = make_background_source(cfg.background, data_root) if cfg.background != "none" else None

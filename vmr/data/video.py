@@ -98,6 +98,7 @@ def write_video(cfg: VideoConfig, out, data_root=None, mesh=None, progress: bool
 
     if cfg.frames < 1:
         raise ValueError(f"frames={cfg.frames}: expected >= 1")
+    cfg.check()
     out = Path(out)
     asset = prepare_asset(cfg.asset, data_root, mesh)
     rng = np.random.default_rng([int(cfg.seed), 7])
