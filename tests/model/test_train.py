@@ -303,3 +303,13 @@ def test_stage2_starts_from_a_named_model_file(tiny_collection, tmp_path):
     with pytest.raises(ValueError, match="texels_per_side"):
         T.train(dataclasses.replace(named, texels_per_side=3), tmp_path / "bad", stages=("stage2",),
                 progress=False)  # fmt: skip
+
+
+@pytest.mark.parametrize("kw, stages, error", [
+    ({"uv_size": (30, 64)}, None, "multiples of 32"),
+    ({}, ("stage2",), "run stage 1 first"),
+])  # fmt: skip
+def test_bad_settings_fail_before_anything_is_written(tiny_collection, tmp_path, kw, stages, error):
+    with pytest.raises((ValueError, FileNotFoundError), match=error):
+        T.train(tiny_config(tiny_collection, **kw), tmp_path / "out", stages=stages, progress=False)
+    assert not (tmp_path / "out").exists()

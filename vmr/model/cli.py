@@ -74,7 +74,7 @@ def train_config_from_args(args):
             raise FileNotFoundError(f"--config {args.config!r}: no such file")
         try:
             base = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"--config {args.config!r}: not valid JSON ({exc})") from None
     cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **base, "data": args.data})
     overrides = {name: getattr(args, name) for name in _TRAIN_FLAGS if getattr(args, name) is not None}

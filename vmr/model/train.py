@@ -351,14 +351,20 @@ def new_stage2_model(cfg: TrainConfig, stage1: CategoryModel, bases: torch.Tenso
     return model
 
 
-def stage2_start_model(cfg: TrainConfig, out: Path, device) -> CategoryModel:
-    """The model stage 2 starts from: ``cfg.init_model`` if set, else ``out/stage1.model.pt``."""
-    from .io import load_model
-
+def stage2_start_path(cfg: TrainConfig, out: Path) -> Path:
+    """``cfg.init_model`` if set, else ``out/stage1.model.pt``; FileNotFoundError saying how to make it when absent."""
     path = Path(cfg.init_model) if cfg.init_model else out / "stage1.model.pt"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: stage 2 starts from stage 1's model file; run stage 1 first "
                                 f"(--stages stage1) or name a model file (--init-model)")
+    return path
+
+
+def stage2_start_model(cfg: TrainConfig, out: Path, device) -> CategoryModel:
+    """The model stage 2 starts from: ``cfg.init_model`` if set, else ``out/stage1.model.pt``."""
+    from .io import load_model
+
+    path = stage2_start_path(cfg, out)
     model = load_model(path, device)
     have = {"encoder": model.config.encoder, "norm": model.config.norm, "uv_size": tuple(model.config.uv_size),
             "texels_per_side": model.texels_per_side, "stem_pool": model.config.stem_pool}  # fmt: skip
@@ -733,6 +739,11 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
                          f"alone (--stages stage2), not {tuple(stages)}")
     if cfg.init_model and not Path(cfg.init_model).is_file():
         raise FileNotFoundError(f"TrainConfig.init_model={cfg.init_model!r}: no such model file")
+    if tuple(stages) == ("stage2",) and not resume:
+        stage2_start_path(cfg, out)
+    # the network's settings are checked (ModelConfig's rules) before anything is read or written
+    ModelConfig(encoder=cfg.encoder, norm=cfg.norm, num_bases=cfg.num_bases, uv_size=tuple(cfg.uv_size),
+                stem_pool=cfg.stem_pool)  # fmt: skip
     t0 = time.time()
     train_set = load_images(cfg.data, "train", cfg.limit_images, progress, groups=cfg.bases_from == "identities")
     val_set = load_images(cfg.data, "val", cfg.val_images, progress)
