@@ -163,7 +163,15 @@ def test_corrupt_checkpoint_on_resume(capsys, tmp_path):
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
     rc, _, err = run(capsys, "fit", "--renderer", "torch", "--steps", "1", "--out", str(tmp_path), "--resume",
                      "--quiet")  # fmt: skip
-    assert_one_line_error(rc, err, str(tmp_path / "checkpoint.pt"), "cannot be read")
+    assert_one_line_error(rc, err, str(tmp_path / "checkpoint.pt"), "cannot be read", "delete it to start afresh")
+
+
+def test_a_model_file_that_is_not_one_is_named_and_never_to_be_deleted(capsys, tmp_path):
+    image = tmp_path / "photo.png"
+    image.write_bytes(b"\x89PNG not a model")
+    rc, _, err = run(capsys, "adapt", "--checkpoint", str(image), "--video", str(tmp_path), "--out", str(tmp_path / "o"))
+    line = assert_one_line_error(rc, err, str(image), "cannot load a model")
+    assert "delete" not in line
 
 
 def test_a_bug_keeps_its_traceback(capsys, monkeypatch):

@@ -51,11 +51,16 @@ def atomic_write_text(path, text: str) -> Path:
     return _atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
-def load_checkpoint(path, map_location="cpu", weights_only: bool = True) -> dict:
+RESUME_HINT = "delete it to start afresh"  # what a run that resumes from its own checkpoint tells the user
+
+
+def load_checkpoint(path, map_location="cpu", weights_only: bool = True, hint: str = "") -> dict:
     """The dict saved at ``path`` by :func:`atomic_torch_save`.
 
     ``weights_only=True`` (the default) unpickles only tensors and plain containers / numbers /
     strings, so loading a file cannot run code; pass False only for files you wrote yourself.
+    ``hint`` ends the message of an unreadable file (e.g. :data:`RESUME_HINT` for a run's own checkpoint;
+    never advice to delete a file the user supplied).
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -65,13 +70,19 @@ def load_checkpoint(path, map_location="cpu", weights_only: bool = True) -> dict
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    if head[:2] != b"PK" and head[:1] != b"\x80":  # torch.save writes a zip archive (legacy files: a pickle)
+        what = "it is empty" if not head else f"it starts with {head!r}"
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read: not a PyTorch file ({what})"
+                              f"{'; ' + hint if hint else ''}")  # fmt: skip
     try:
         data = torch.load(path, map_location=map_location, weights_only=weights_only)
     except Exception as exc:  # every unpickling / zip failure means the same to the caller; chained below
         reason = " ".join(str(exc).split())[:300]
         raise CheckpointError(
             f"checkpoint {str(path)!r} cannot be read ({type(exc).__name__}: {reason}); it is corrupt or "
-            "not a checkpoint: delete it to start afresh"
+            f"not a checkpoint{': ' + hint if hint else ''}"
         ) from exc
     if not isinstance(data, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} holds a {type(data).__name__}, not a dict of state")

@@ -32,7 +32,14 @@ from renderers import cameras as C
 from renderers.auto import AUTO, resolve
 
 from . import meshreg, shapes
-from .checkpoint import atomic_torch_save, atomic_write_text, check_config, interrupt_guard, load_checkpoint
+from .checkpoint import (
+    RESUME_HINT,
+    atomic_torch_save,
+    atomic_write_text,
+    check_config,
+    interrupt_guard,
+    load_checkpoint,
+)
 from .errors import CheckpointError, Interrupted
 from .eval import silhouette_iou
 from .io import read_mesh, write_obj
@@ -232,7 +239,7 @@ def _resumable(path: Path, cfg: FitConfig, log: Callable[[str], None]) -> dict |
     if not path.exists():
         log(f"resume: no checkpoint at {path}; starting at step 0")
         return None
-    ck = load_checkpoint(path, map_location=cfg.device)
+    ck = load_checkpoint(path, map_location=cfg.device, hint=RESUME_HINT)
     check_config(ck.get("config", {}), asdict(cfg), RESUMABLE, source=str(path))
     if int(ck["step"]) > cfg.steps:
         raise CheckpointError(f"{path} is at step {ck['step']}, beyond steps={cfg.steps}; ask for {ck['step']} "

@@ -60,7 +60,7 @@ import torch
 from tqdm import tqdm
 
 from renderers.cameras import WeakPerspectiveCamera, axis_angle_to_quaternion, quaternion_multiply
-from vmr.checkpoint import atomic_torch_save, check_config, interrupt_guard, load_checkpoint
+from vmr.checkpoint import RESUME_HINT, atomic_torch_save, check_config, interrupt_guard, load_checkpoint
 from vmr.errors import CheckpointError, Interrupted
 from vmr.model.losses import LossWeights
 from vmr.model.model import CategoryModel, Reconstruction
@@ -522,7 +522,7 @@ class _Run:
 def _load_resume(path: Path, run: _Run) -> dict | None:
     if not path.exists():
         return None
-    state = load_checkpoint(path, map_location="cpu")
+    state = load_checkpoint(path, map_location="cpu", hint=RESUME_HINT)
     if state.get("kind") != "vmr-adapt":
         raise CheckpointError(f"{path}: not an adaptation checkpoint")
     stored = AdaptConfig.from_dict(state["config"]).to_dict()

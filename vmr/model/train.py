@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmr.checkpoint import atomic_torch_save, check_config, interrupt_guard, load_checkpoint
+from vmr.checkpoint import RESUME_HINT, atomic_torch_save, check_config, interrupt_guard, load_checkpoint
 from vmr.errors import Interrupted
 from vmr.io.jsonsafe import json_safe
 
@@ -665,7 +665,7 @@ def _resume_state(ctx: Context, stage: str) -> dict | None:
     path = ctx.out / f"{stage}.ckpt.pt"
     if not path.exists():
         return None
-    state = load_checkpoint(path, map_location="cpu")
+    state = load_checkpoint(path, map_location="cpu", hint=RESUME_HINT)
     stored = TrainConfig.from_dict(state["config"]).to_dict()
     check_config(stored, ctx.cfg.to_dict(), RESUMABLE_CHANGES, source=str(path))
     return state
