@@ -138,3 +138,14 @@ def test_errors_are_one_line(setup, tmp_path, capsys, monkeypatch):
         cap = capsys.readouterr()
         assert rc == 2 and cap.err.count("\n") == 1 and cap.err.startswith("vmr evaluate: error:"), cap.err
         assert message in cap.err, cap.err
+
+
+def test_a_model_of_other_keypoints_is_refused(setup, tmp_path):
+    from vmr.data.keypoints import KEYPOINT_NAMES
+
+    model = _model_with_keypoints()
+    model.meta = {"category": "quadruped", "keypoint_names": list(KEYPOINT_NAMES["quadruped"])[:NUM_KEYPOINTS]}
+    with pytest.raises(ValueError, match="a model of another category"):
+        evaluate(model, setup["data"], EvaluateConfig(renderer="torch"), progress=False)
+    model.meta = {"category": "bird", "keypoint_names": list(KEYPOINT_NAMES["bird"])}
+    assert evaluate(model, setup["data"], EvaluateConfig(renderer="torch", chamfer_every=0), progress=False)["groups"]

@@ -197,6 +197,11 @@ def evaluate(model: CategoryModel, data, config: EvaluateConfig | None = None, p
     n = len(reader) if config.max_images is None else min(len(reader), config.max_images)
     if n == 0:
         raise ValueError(f"collection {str(data)!r} has no images in split {config.split!r}")
+    trained_on = (getattr(model, "meta", None) or {}).get("keypoint_names")
+    if trained_on and reader.keypoint_names and list(trained_on) != list(reader.keypoint_names):
+        raise ValueError(f"the model's keypoints ({(model.meta or {}).get('category', '?')}: {list(trained_on)}) are "
+                         f"not those of collection {str(data)!r} ({list(reader.keypoint_names)}): a model of another "
+                         "category?")  # fmt: skip
     first = reader[0]
     size = int(first["image"].shape[-1])
     device = torch.device(config.device)

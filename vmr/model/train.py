@@ -681,7 +681,8 @@ def _run_and_record(ctx: Context, stage: str, model: CategoryModel, state: dict 
     if ctx.rank == 0:
         steps = getattr(ctx.cfg, f"{stage}_steps")
         save_model(ctx.out / f"{stage}.model.pt", model,
-                   {"stage": stage, "steps": steps, "image_size": ctx.train.size, "data": ctx.cfg.data})  # fmt: skip
+                   {"stage": stage, "steps": steps, "image_size": ctx.train.size, "data": ctx.cfg.data,
+                    "category": ctx.train.category, "keypoint_names": list(ctx.train.keypoint_names)})  # fmt: skip
     objective = Objective(ctx.cfg.objective, model, ctx.train.size, ctx.device)
     summary["stages"][stage] = {**evaluate_images(model, objective, ctx.val, ctx.device), "seconds": seconds}
     return model
