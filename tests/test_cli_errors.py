@@ -245,6 +245,12 @@ def test_every_command_checks_its_device_first(capsys, tmp_path, command):
     assert not (tmp_path / "o").exists()
 
 
+def test_render_output_without_an_image_suffix(capsys, tmp_path, files):
+    rc, _, err = run(capsys, "render", str(files["good.obj"]), "--out", str(tmp_path / "o" / "picture"))
+    assert_one_line_error(rc, err, "picture", ".png")
+    assert not (tmp_path / "o").exists()
+
+
 def test_output_folder_that_is_a_file(capsys, tmp_path):
     out = tmp_path / "file"
     out.write_text("")

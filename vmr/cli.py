@@ -121,6 +121,9 @@ def cmd_info(args) -> int:
     return 0
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")  # what vmr render writes (PIL)
+
+
 def cmd_render(args) -> int:
     import numpy as np
     import torch
@@ -132,6 +135,9 @@ def cmd_render(args) -> int:
 
     from .fit import load_target
 
+    out = Path(args.out)
+    if out.suffix.lower() not in IMAGE_SUFFIXES:
+        raise ValueError(f"--out {args.out!r}: expected an image file name ending in one of {', '.join(IMAGE_SUFFIXES)}")
     renderer = resolve(args.renderer, args.device)
     v, f, colours = load_target(args.mesh)
     _announce_renderer(args.renderer, renderer, args.device)  # once the inputs are known to be good
@@ -151,7 +157,6 @@ def cmd_render(args) -> int:
     with torch.no_grad():
         rgba = renderers.rasterize(fv, tex.clamp(0, 1), settings, renderer=renderer)[0]
     img = (rgba[:3].permute(1, 2, 0).cpu().numpy().clip(0, 1) * 255).astype(np.uint8)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(img).save(out)
     print(f"wrote {out} ({hw[0]}x{hw[1]}, {len(f)} faces, renderer {renderer})")
