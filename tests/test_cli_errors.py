@@ -271,3 +271,23 @@ def test_resume_with_other_settings_names_each(capsys, tmp_path):
     assert_one_line_error(rc, err, str(tmp_path / "checkpoint.pt"), "views: checkpoint 3, now 8",
                           "sigma: checkpoint 0.001, now 0.0001", "only steps may change")  # fmt: skip
     assert "steps: checkpoint" not in err
+
+
+def test_warnings_print_as_one_line_and_the_format_is_restored(capsys, monkeypatch):
+    import sys
+    import warnings
+
+    import vmr.cli
+
+    def show_two_warnings(args):  # what Python prints for a warning goes through warnings.formatwarning
+        sys.stderr.write(warnings.formatwarning("frame 3 skipped", UserWarning, "x.py", 1))
+        sys.stderr.write(warnings.formatwarning("old API", DeprecationWarning, "x.py", 1))
+        return 0
+
+    before = warnings.formatwarning
+    monkeypatch.setattr(vmr.cli, "cmd_info", show_two_warnings)
+    rc, _, err = run(capsys, "info")
+    lines = err.strip().splitlines()
+    assert rc == 0 and lines[0] == "vmr info: warning: frame 3 skipped", err
+    assert "x.py:1: DeprecationWarning: old API" in lines[1]  # other categories keep Python's format
+    assert warnings.formatwarning is before

@@ -312,17 +312,14 @@ def _command_name(args) -> str:
     return " ".join(p for p in parts if p)
 
 
-_PYTHON_FORMATWARNING = warnings.formatwarning
-
-
-def _plain_user_warnings(prog: str) -> None:
-    """Show the project's own warnings (``UserWarning``) as ``prog: warning: message``, without the source line;
-    every other warning keeps Python's format."""
+def _plain_user_warnings(prog: str, previous) -> None:
+    """Show ``UserWarning`` (the project's own warnings) as ``prog: warning: message``, without the source line;
+    every other warning keeps the ``previous`` format."""
 
     def fmt(message, category, filename, lineno, line=None):
         if category is UserWarning:
             return f"{prog}: warning: {message}\n"
-        return _PYTHON_FORMATWARNING(message, category, filename, lineno, line)
+        return previous(message, category, filename, lineno, line)
 
     warnings.formatwarning = fmt
 
@@ -336,9 +333,17 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get("VMR_DEBUG", "").strip() not in ("", "0")
     prog = _command_name(args)
+    previous = warnings.formatwarning
     if not debug:
-        _plain_user_warnings(prog)
+        _plain_user_warnings(prog, previous)
     created = _new_dirs(getattr(args, "out", None))
+    try:
+        return _run(args, argv, prog, debug, created)
+    finally:  # main() called in-process (tests, notebooks) leaves the warning format as it found it
+        warnings.formatwarning = previous
+
+
+def _run(args, argv: list[str], prog: str, debug: bool, created: list[Path]) -> int:
     try:
         configure_threads(args.threads)
         if getattr(args, "device", None) is not None:  # every command's --device, checked before any work

@@ -28,7 +28,7 @@ def test_uncovered_region_costs_and_pulls_the_nearest_vertex_towards_it():
     # vertices cover only the bar's centre
     pts = torch.tensor([[[0.0, 0.0], [0.05, 0.0], [-0.05, 0.0]]], dtype=torch.float64, requires_grad=True)
     loss = mask_cover_loss(pts, mask)
-    assert float(loss) > 0.1
+    assert float(loss.detach()) > 0.1
     loss.backward()
     # descent moves the right vertex right and the left vertex left (towards the uncovered tips)
     assert float(pts.grad[0, 1, 0]) < 0 and float(pts.grad[0, 2, 0]) > 0
