@@ -139,6 +139,19 @@ def test_crop_rule_for_mask_box_and_whole_image():
     assert rec.frame_size == (H, W) and rec.size == 64
 
 
+def test_a_cutout_with_alpha_is_its_own_mask(files, tmp_path):
+    image, mask = cv2.imread(str(files["image"])), cv2.imread(str(files["mask"]), cv2.IMREAD_GRAYSCALE)
+    cutout, opaque = tmp_path / "cutout.png", tmp_path / "opaque.png"
+    cv2.imwrite(str(cutout), np.dstack([image, mask]))
+    cv2.imwrite(str(opaque), np.dstack([image, np.full_like(mask, 255)]))  # alpha that marks everything
+    a, b, c = read_inputs([cutout, opaque, files["image"]])
+    assert a.mask_source == "alpha" and np.array_equal(a.mask, mask > 127)
+    assert b.mask is None and c.mask is None  # framed as the whole image
+    assert crop_for(a, 64) == (record_for_mask(mask > 127, 64), "alpha")
+    (d,) = read_inputs([cutout], boxes=["0,0,10,10"])  # a box given wins
+    assert d.mask is None and d.box == (0.0, 0.0, 10.0, 10.0)
+
+
 def test_box_crop_through_the_predictor(predictor, files):
     rgb = cv2.imread(str(files["image"]))[..., ::-1].copy()
     box = (CENTRE[0] - RADIUS - 0.5, CENTRE[1] - RADIUS - 0.5, CENTRE[0] + RADIUS + 0.5, CENTRE[1] + RADIUS + 0.5)

@@ -57,6 +57,16 @@ def read_mask(path) -> np.ndarray:
     return binary_mask(_imread(path, cv2.IMREAD_UNCHANGED, "mask"))
 
 
+def read_alpha(path) -> np.ndarray | None:
+    """An image file's alpha channel as an (H, W) bool mask (above half of full scale), or None when the file has
+    no alpha channel or its alpha marks nothing or everything (an opaque PNG saved with alpha is not a cutout)."""
+    img = _imread(path, cv2.IMREAD_UNCHANGED, "image")
+    if img.ndim != 3 or img.shape[2] not in (2, 4):
+        return None
+    alpha = binary_mask(img[..., -1])
+    return alpha if alpha.any() and not alpha.all() else None
+
+
 def image_size(path) -> tuple[int, int]:
     """(H, W) of an image file from its header (no decoding); ValueError when unreadable."""
     try:

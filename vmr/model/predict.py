@@ -4,7 +4,8 @@
 --out DIR [--renderer auto] [--device cpu] [--image-size S]``
 
 Framing (the project's one crop rule, :mod:`vmr.data.crop`): with a mask, the padded square around
-the mask's box; with a box (the object's tight box, continuous pixel edges x0, y0, x1, y1), the
+the mask's box (without ``--mask`` or ``--box``, an image with a partly transparent alpha channel, e.g. a
+background-removed cutout, is its own mask: crop source "alpha"); with a box (the object's tight box, continuous pixel edges x0, y0, x1, y1), the
 padded square around it; otherwise the whole image as one square (side max(H, W), centred, no
 padding; the part outside the image is black, as the rule's "constant" border). The crop is
 resampled to S x S (the model's input size: ``--image-size``, else the model file's
@@ -45,7 +46,7 @@ from PIL import Image
 import renderers
 from renderers.cameras import WeakPerspectiveCamera, quaternion_to_matrix
 from vmr.data.crop import DEFAULT_PADDING, CropRecord, record_for_bbox, record_for_mask
-from vmr.data.imageio import read_mask, read_rgb
+from vmr.data.imageio import read_alpha, read_mask, read_rgb
 from vmr.errors import one_line
 from vmr.eval.iou import mask_iou
 
@@ -160,12 +161,14 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
 
 @dataclass
 class InputImage:
-    """One input: path, rgb (H, W, 3) uint8, and either a mask (H, W) bool or a tight box, or neither."""
+    """One input: path, rgb (H, W, 3) uint8, and either a mask (H, W) bool or a tight box, or neither;
+    mask_source: "mask" (a mask file) or "alpha" (the image's own alpha channel)."""
 
     path: Path
     rgb: np.ndarray
     mask: np.ndarray | None = None
     box: tuple[float, float, float, float] | None = None
+    mask_source: str = "mask"
 
 
 def read_inputs(images, masks=None, boxes=None) -> list[InputImage]:
@@ -213,15 +216,18 @@ def read_inputs(images, masks=None, boxes=None) -> list[InputImage]:
             h, w = rgb.shape[:2]
             if x1 <= -0.5 or y1 <= -0.5 or x0 >= w - 0.5 or y0 >= h - 0.5:
                 raise ValueError(f"--box {x0:g},{y0:g},{x1:g},{y1:g} lies outside image {path} ({w}x{h}, W x H)")
+        else:
+            inp.mask = read_alpha(path)
+            inp.mask_source = "alpha"
         out.append(inp)
     return out
 
 
 def crop_for(inp: InputImage, size: int, padding: float = DEFAULT_PADDING) -> tuple[CropRecord, str]:
-    """The crop record of an input by the one crop rule, and its source ("mask", "box" or "image")."""
+    """The crop record of an input by the one crop rule, and its source ("mask", "alpha", "box" or "image")."""
     h, w = inp.rgb.shape[:2]
     if inp.mask is not None:
-        return record_for_mask(inp.mask, size, padding), "mask"
+        return record_for_mask(inp.mask, size, padding), inp.mask_source
     if inp.box is not None:
         return record_for_bbox(inp.box, size, (h, w), padding), "box"
     # the whole frame's edges, made square about its centre with no padding
@@ -493,7 +499,8 @@ def cmd_predict(args) -> int:
     config = PredictConfig(image_size=args.image_size, renderer=args.renderer, device=args.device)
     records = predict_files(path, args.images, args.out, args.mask, args.box, config)
     for r in records:
-        iou = "" if r["mask_iou"] is None else f"  mask IoU {r['mask_iou']:.3f}"
+        alpha = " (the image's alpha channel)" if r["crop"]["source"] == "alpha" else ""
+        iou = "" if r["mask_iou"] is None else f"  mask IoU {r['mask_iou']:.3f}{alpha}"
         print(f"{r['image']}: {', '.join(r['files'][k] for k in ('obj', 'glb', 'overlay', 'side', 'json'))}{iou}")
     print(f"wrote {len(records)} reconstruction(s) to {args.out}")
     return 0
