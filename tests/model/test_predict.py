@@ -152,6 +152,27 @@ def test_a_cutout_with_alpha_is_its_own_mask(files, tmp_path):
     assert d.mask is None and d.box == (0.0, 0.0, 10.0, 10.0)
 
 
+def test_camera_hypotheses_keep_the_best_fitting_azimuth(files):
+    from vmr.model.camera_offset import azimuth_quaternion, with_camera_offset
+
+    rgb = cv2.imread(str(files["image"]))[..., ::-1].copy()
+    mask = cv2.imread(str(files["mask"]), cv2.IMREAD_GRAYSCALE) > 127
+    model = load_predictor_model(files["model"])
+    plain = Predictor(model, PredictConfig(renderer="torch", side_size=64))
+    four = Predictor(model, PredictConfig(renderer="torch", side_size=64, camera_hypotheses=4))
+    base = plain.predict(InputImage(files["image"], rgb, mask=mask))
+    pred = four.predict(InputImage(files["image"], rgb, mask=mask))
+    h = pred.extras["camera_hypotheses"]
+    assert h["azimuth_degrees"] == [0.0, 90.0, 180.0, 270.0] and h["mask_iou"][0] == pytest.approx(base.mask_iou)
+    assert pred.mask_iou == pytest.approx(max(h["mask_iou"])) and h["kept_degrees"] == 90.0 * int(np.argmax(h["mask_iou"]))
+    record, _ = crop_for(InputImage(files["image"], rgb, mask=mask), four.image_size)
+    rec, _ = four.reconstruct(record.crop_image(rgb))
+    turned = with_camera_offset(rec, azimuth_quaternion(h["kept_degrees"]))
+    np.testing.assert_allclose(pred.camera, turned.prediction.cam[0].numpy(), atol=1e-6)  # the kept camera is written
+    with pytest.raises(ValueError, match="scored against a mask"):
+        four.predict(InputImage(files["image"], rgb))
+
+
 def test_box_crop_through_the_predictor(predictor, files):
     rgb = cv2.imread(str(files["image"]))[..., ::-1].copy()
     box = (CENTRE[0] - RADIUS - 0.5, CENTRE[1] - RADIUS - 0.5, CENTRE[0] + RADIUS + 0.5, CENTRE[1] + RADIUS + 0.5)

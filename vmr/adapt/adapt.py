@@ -59,9 +59,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from renderers.cameras import WeakPerspectiveCamera, axis_angle_to_quaternion, quaternion_multiply
+from renderers.cameras import WeakPerspectiveCamera
 from vmr.checkpoint import RESUME_HINT, atomic_torch_save, check_config, interrupt_guard, load_checkpoint
 from vmr.errors import CheckpointError, Interrupted
+from vmr.model.camera_offset import azimuth_quaternion, with_camera_offset
 from vmr.model.losses import LossWeights
 from vmr.model.model import CategoryModel, Reconstruction
 from vmr.model.network import StageFlags
@@ -175,30 +176,6 @@ class PartLoss(Protocol):
     def begin_window(self, context: WindowContext) -> None: ...
 
     def loss(self, rec: Reconstruction, positions: torch.Tensor) -> torch.Tensor: ...
-
-
-# ------------------------------------------------------------------------------ camera offset
-
-
-def azimuth_quaternion(degrees: float, dtype=torch.float32, device=None) -> torch.Tensor:
-    """(4,) quaternion (w first) of the rotation by ``degrees`` about the canonical +y axis."""
-    axis = torch.tensor([0.0, 1.0, 0.0], dtype=dtype, device=device)
-    return axis_angle_to_quaternion(axis, torch.tensor(math.radians(degrees), dtype=dtype, device=device))
-
-
-def with_camera_offset(rec: Reconstruction, offset: torch.Tensor | None) -> Reconstruction:
-    """``rec`` with its cameras turned by ``offset`` (4,) (None: unchanged): q -> q * offset.
-
-    Concretely the new camera vector is (s, t_x, t_y, q * offset) for every frame (Hamilton product,
-    rotate by ``offset`` first); gradients reach the network's camera head through it.
-    """
-    if offset is None:
-        return rec
-    cam = rec.prediction.cam
-    q = quaternion_multiply(cam[:, 3:], offset.to(cam)[None].expand(cam.shape[0], 4))
-    new_cam = torch.cat((cam[:, :3], q), dim=1)
-    camera = WeakPerspectiveCamera.from_vector(new_cam, z_offset=rec.camera.z_offset)
-    return dataclasses.replace(rec, camera=camera, prediction=dataclasses.replace(rec.prediction, cam=new_cam))
 
 
 # ------------------------------------------------------------------------------ predictions

@@ -27,7 +27,8 @@ Per image (file stem N, made unique when two inputs share one), in ``--out``:
 - ``N.side.png``: the mesh from its left side (+x toward the viewer), orthographic, shaded;
 - ``N.json``: the crop (source, box, size, frame size), the camera (scale, translation,
   quaternion w-first, z offset: ``renderers.WeakPerspectiveCamera`` in the crop's NDC, x right,
-  y up), the basis coefficients beta, the mask IoU of the render when a mask was given, the files.
+  y up), the basis coefficients beta, the mask IoU of the render when a mask was given, the files;
+  with ``--camera-hypotheses N`` (a mask needed) each azimuth's mask IoU and the one kept.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from vmr.data.imageio import read_alpha, read_mask, read_rgb
 from vmr.errors import one_line
 from vmr.eval.iou import mask_iou
 
+from .camera_offset import azimuth_quaternion, with_camera_offset
 from .model import CategoryModel, Reconstruction
 from .uv import export_uvs, flow_to_texture, uv_pixel_centres
 
@@ -73,7 +75,10 @@ class PredictConfig:
     crop box grown by the margin about its centre, at its size in input pixels (at least S, at
     most overlay_max_size; :func:`overlay_view`). side_size: the side view's side. colour: the
     mesh's albedo in the overlay and side view. light_dir: toward the light, in the camera frame
-    (x right, y up, +z toward the viewer); ambient, diffuse: the Lambert terms.
+    (x right, y up, +z toward the viewer); ambient, diffuse: the Lambert terms. camera_hypotheses: n > 1
+    turns the predicted camera by the n azimuths 360 k / n about the mesh's up axis
+    (:mod:`vmr.model.camera_offset`) and keeps the one whose silhouette best matches the input's mask
+    (needs a mask; 1: the model's camera as predicted).
     """
 
     image_size: int | None = None
@@ -89,8 +94,12 @@ class PredictConfig:
     light_dir: tuple[float, float, float] = (0.3, 0.5, 1.0)
     ambient: float = 0.45
     diffuse: float = 0.55
+    camera_hypotheses: int = 1
 
     def __post_init__(self):
+        n = self.camera_hypotheses
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"PredictConfig.camera_hypotheses={n!r}: expected a positive integer (1: none)")
         for name in ("overlay_max_size", "side_size") + (("image_size",) if self.image_size is not None else ()):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 8:
@@ -337,7 +346,7 @@ class ImagePrediction:
     record / source: the crop. crop (S, S, 3) uint8. verts (V, 3) canonical frame; faces (F, 3).
     camera (7,) = (scale, t_x, t_y, q_w, q_x, q_y, q_z); beta (N_b,). texture (Ht, Wt, 3) uint8 UV
     image. overlay (H, W, 3) uint8; side (side, side, 3) uint8. mask_iou: render vs the given mask
-    (crop), or None.
+    (crop), or None. extras: more fields of the JSON ("camera_hypotheses" when they were tried).
     """
 
     input: InputImage
@@ -390,20 +399,39 @@ class Predictor:
         crop = record.crop_image(inp.rgb, border="constant")
         rec, image = self.reconstruct(crop)
         faces = self.model.faces
+        mask = None if inp.mask is None else torch.from_numpy(record.crop_mask(inp.mask))[None].to(self.device)
+        hypotheses = None
+        if cfg.camera_hypotheses > 1:
+            if mask is None:
+                raise ValueError(f"{inp.path}: camera hypotheses are scored against a mask; give --mask (or a "
+                                 "cutout with alpha) for every image, or --camera-hypotheses 1")  # fmt: skip
+            rec, hypotheses = self.best_azimuth(rec, mask)
         texture = to_uint8(uv_texture(rec.prediction.flow, image, cfg.texture_size)[0])
         big, camera = overlay_view(record, rec.camera, cfg)
         rgba = render_shaded(rec.verts, faces, camera, big.size, self.renderer, cfg)[0]
         overlay = paste_render(inp.rgb, rgba.permute(1, 2, 0).cpu().numpy(), big, cfg.overlay_opacity)
         side_cam = side_camera(rec.verts, rec.camera.z_offset)
         side = render_shaded(rec.verts, faces, side_cam, cfg.side_size, self.renderer, cfg, background=(1.0, 1.0, 1.0))
-        iou = None
-        if inp.mask is not None:  # the render's silhouette at the model's input size against the cropped mask
-            sil = renderers.MeshRenderer(display_settings(s), renderer=self.renderer).silhouette(rec.verts, faces,
-                                                                                                rec.camera)  # fmt: skip
-            iou = float(mask_iou(sil, torch.from_numpy(record.crop_mask(inp.mask))[None].to(sil.device))[0])
+        iou = None if mask is None else self.silhouette_iou(rec, mask)
         return ImagePrediction(inp, record, source, crop, rec.verts[0].cpu().numpy(), faces.cpu().numpy(),
                                rec.prediction.cam[0].cpu().numpy(), rec.prediction.beta[0].cpu().numpy(), texture,
-                               overlay, to_uint8(side[0, :3]), iou)  # fmt: skip
+                               overlay, to_uint8(side[0, :3]), iou,
+                               {} if hypotheses is None else {"camera_hypotheses": hypotheses})  # fmt: skip
+
+    def silhouette_iou(self, rec: Reconstruction, mask: torch.Tensor) -> float:
+        """Hard IoU of the (display-sharp) silhouette at the model's input size with the (1, S, S) bool crop mask."""
+        mr = renderers.MeshRenderer(display_settings(self.image_size), renderer=self.renderer)
+        return float(mask_iou(mr.silhouette(rec.verts, self.model.faces, rec.camera), mask)[0])
+
+    def best_azimuth(self, rec: Reconstruction, mask: torch.Tensor) -> tuple[Reconstruction, dict]:
+        """``rec`` turned by the azimuth (of ``config.camera_hypotheses``) whose silhouette best matches ``mask``,
+        and {"azimuth_degrees", "mask_iou" (one per azimuth), "kept_degrees"}; ties keep the smaller azimuth."""
+        n = self.config.camera_hypotheses
+        azimuths = [360.0 * k / n for k in range(n)]
+        turned = [with_camera_offset(rec, azimuth_quaternion(a, rec.verts.dtype, rec.verts.device)) for a in azimuths]
+        scores = [self.silhouette_iou(r, mask) for r in turned]
+        best = int(np.argmax(scores))
+        return turned[best], {"azimuth_degrees": azimuths, "mask_iou": scores, "kept_degrees": azimuths[best]}
 
     def write(self, pred: ImagePrediction, out, stem: str) -> dict:
         """Write the files of one prediction into ``out`` (module docstring); returns the JSON record."""
@@ -432,6 +460,7 @@ class Predictor:
             "mesh": {"vertices": int(len(pred.verts)), "faces": int(len(pred.faces)),
                      "frame": "canonical: +y up, head toward +z, left toward +x"},  # fmt: skip
             "mask_iou": pred.mask_iou,
+            **pred.extras,
             "image_size": self.image_size,
             "renderer": self.renderer,
             "model": {"path": self.source, "meta": getattr(self.model, "meta", {}) or {}},
@@ -484,6 +513,9 @@ def add_predict_command(sub) -> argparse.ArgumentParser:
     sp.add_argument("--box", type=_box_arg, action="append", default=None, metavar="x0,y0,x1,y1",
                     help="the object's tight box in pixels (once for all images, or once per image)")  # fmt: skip
     sp.add_argument("--out", required=True, help="output folder")
+    sp.add_argument("--camera-hypotheses", type=int, default=1, metavar="N",
+                    help="try the predicted camera turned by N azimuths about the mesh's up axis and keep the best "
+                         "fit to the mask (needs --mask; default 1: the camera as predicted)")  # fmt: skip
     sp.add_argument("--renderer", default="auto", help="renderer backend (default auto: the fastest available)")
     sp.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     sp.add_argument("--image-size", type=int, default=None,
@@ -496,7 +528,8 @@ def cmd_predict(args) -> int:
     """Bad input raises ValueError / FileNotFoundError with a one-line message (``vmr.cli.main``
     prints it as ``vmr predict: error: ...`` and exits 2)."""
     path = resolve_model_path(args.checkpoint, args.category)
-    config = PredictConfig(image_size=args.image_size, renderer=args.renderer, device=args.device)
+    config = PredictConfig(image_size=args.image_size, renderer=args.renderer, device=args.device,
+                           camera_hypotheses=args.camera_hypotheses)
     records = predict_files(path, args.images, args.out, args.mask, args.box, config)
     for r in records:
         alpha = " (the image's alpha channel)" if r["crop"]["source"] == "alpha" else ""
