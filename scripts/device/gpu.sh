@@ -12,6 +12,7 @@
 #        TEST_K=warp BACKENDS=torch,warp bash scripts/device/gpu.sh stage install conformance bench fit
 #
 # Other steps: profile (scripts/device/profile_call.py: wall vs GPU time per call, host cProfile);
+# torchbwd (vmr_bench.bm_torch_backward on CUDA: the hand-written backward against autograd);
 # pack (everything new under $OUT into $OUT/results_N.tgz: the device tool returns few files).
 #
 # Consecutive calls must come while the machine is still warm (it keeps /tmp about 30 s after a call).
@@ -84,6 +85,12 @@ step_profile() {
 step_fit() {
     timeout ${FIT_TIMEOUT:-120} python3 -m vmr_bench.bm_fit_step --device cuda --sizes 128,256 --views 8 ${BACKENDS:+--backends $BACKENDS} \
         --json "$OUT/fit_step_cuda.json" 2>&1 | tee "$OUT/fit_step_cuda.md" | tail -12
+}
+
+step_torchbwd() {
+    # issue 15: the torch backend's hand-written backward against its autograd path, on the GPU
+    timeout ${TORCHBWD_TIMEOUT:-120} python3 -m vmr_bench.bm_torch_backward --device cuda --repeats 7 --out "$OUT" \
+        2>&1 | tail -12
 }
 
 step_pack() {
