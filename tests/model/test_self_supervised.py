@@ -49,7 +49,7 @@ def test_texture_cycle_term_is_zero_where_the_flow_points_at_the_projection(tiny
     w = LossWeights(texture_cycle=1.0, mask=0, texture=0, laplacian=0, keypoint=0, arap=0, flow_dt=0, camera=0,
                     deform=0)  # fmt: skip
     terms, _ = objective.terms(model, dataclasses.replace(rec, texels=exact), batch, w)
-    assert float(terms["texture_cycle"]) < 1e-10
+    assert float(terms["texture_cycle"].detach()) < 1e-10
     terms, _ = objective.terms(model, dataclasses.replace(rec, texels=exact + 0.1), batch, w)
     torch.testing.assert_close(terms["texture_cycle"], torch.tensor(0.02), atol=1e-6, rtol=1e-5)
 
@@ -71,7 +71,7 @@ def test_mean_template_swap_keeps_every_prediction(tiny_collection):  # noqa: F8
     after = model(x)
     assert moved > 0.01
     torch.testing.assert_close(after.verts, before, atol=1e-5, rtol=0)
-    assert float(after.prediction.dV.mean(0).abs().max()) < 1e-5  # the mean deformation is now 0
+    assert float(after.prediction.dV.detach().mean(0).abs().max()) < 1e-5  # the mean deformation is now 0
     torch.testing.assert_close(model.bases()[0], before.mean(0), atol=1e-5, rtol=0)  # the template is the mean shape
     assert not torch.allclose(model.bases(), template)
     centre = model.current_symmetry().centre
