@@ -75,7 +75,7 @@ def test_mean_template_swap_keeps_every_prediction(tiny_collection):  # noqa: F8
     torch.testing.assert_close(model.bases()[0], before.mean(0), atol=1e-5, rtol=0)  # the template is the mean shape
     assert not torch.allclose(model.bases(), template)
     centre = model.current_symmetry().centre
-    assert float(model.bases()[0, centre, 0].abs().max()) == 0.0  # the centre plane stays at x = 0
+    assert float(model.bases().detach()[0, centre, 0].abs().max()) == 0.0  # the centre plane stays at x = 0
 
 
 def test_self_supervised_run_uses_no_keypoints_and_resumes_exactly(tiny_collection, tmp_path, monkeypatch):  # noqa: F811
