@@ -117,6 +117,12 @@ class CollectionConfig(ViewConfig):
     hold_out: list[str] = field(default_factory=list)
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
 
+    def check(self) -> None:
+        """:meth:`ViewConfig.check`, and a positive number of samples."""
+        super().check()
+        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
+            raise ValueError(f"n={self.n!r}: expected a positive number of samples")
+
 
 # ---------------------------------------------------------------------------------------------
 # assets
@@ -425,8 +431,6 @@ def write_collection(cfg: CollectionConfig, out, data_root=None, progress: bool 
     from vmr.data.backgrounds import make_background_source
 
     cfg.check()
-    if isinstance(cfg.n, bool) or not isinstance(cfg.n, int) or cfg.n < 1:
-        raise ValueError(f"n={cfg.n!r}: expected a positive number of samples")
     out = Path(out)
     cfg_d = cfg.to_dict()
     cfg_path = out / "config.json"

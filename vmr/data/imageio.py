@@ -59,7 +59,16 @@ def read_mask(path) -> np.ndarray:
 
 def read_alpha(path) -> np.ndarray | None:
     """An image file's alpha channel as an (H, W) bool mask (above half of full scale), or None when the file has
-    no alpha channel or its alpha marks nothing or everything (an opaque PNG saved with alpha is not a cutout)."""
+    no alpha channel or its alpha marks nothing or everything (an opaque PNG saved with alpha is not a cutout).
+
+    Where PIL reads the header, it says whether there is an alpha channel, so an image without one is
+    not decoded; a format PIL does not know is decoded by OpenCV and looked at."""
+    try:
+        with Image.open(path) as im:
+            if "A" not in im.getbands() and "transparency" not in im.info:
+                return None
+    except (OSError, ValueError):
+        pass  # not a format PIL reads: OpenCV decides below
     img = _imread(path, cv2.IMREAD_UNCHANGED, "image")
     if img.ndim != 3 or img.shape[2] not in (2, 4):
         return None
