@@ -205,3 +205,31 @@ def test_retained_graph_gives_the_same_gradient_twice():
     (second,) = torch.autograd.grad(loss, fv)
     assert float(first.abs().max()) > 0
     torch.testing.assert_close(second, first, rtol=0, atol=REPEAT_TOL * float(first.abs().max()))
+
+
+@pytest.mark.parametrize("mode", [dict(), dict(texture_type="vertex"), dict(dist_mode="barycentric", alpha_mode="sum"),
+                                  dict(rgb_mode="hard", texture_type="vertex"), dict(channels="alpha")],
+                         ids=_ids)  # fmt: skip
+def test_cuda_sums_path_matches(mode, monkeypatch):
+    """The sums CUDA takes (``sums.add_rows_`` through the sorted ``index_put_``), run here on the
+    same inputs: the forward and gradients of the default path, to rounding. (On CUDA the conformance
+    suite's declared-determinism test checks that they repeat bit for bit.)"""
+    from renderers.backends.torch import sums
+
+    settings = renderers.RasterSettings(image_size=32, sigma=2e-4, gamma=1e-2, **mode)
+    fv = _sphere()
+    tex = None if settings.alpha_only else random_textures(fv, settings, r=3)
+    g = torch.Generator().manual_seed(2)
+    upstream = torch.randn(2, settings.out_channels, 32, 32, generator=g, dtype=torch.float64)
+    plain = _run(HAND, fv, tex, settings, upstream)
+    used = []
+    monkeypatch.setattr(sums, "fixed_order_put", lambda device: used.append(device) or True)
+    put = _run(HAND, fv, tex, settings, upstream)
+    assert used  # the index_put_ branch ran
+    torch.testing.assert_close(put[0], plain[0], rtol=0, atol=1e-12)
+    for x, y in zip(put[1:], plain[1:]):
+        if y is None:
+            assert x is None
+            continue
+        assert float(y.abs().max()) > 0
+        torch.testing.assert_close(x, y, rtol=0, atol=1e-10 * float(y.abs().max()))

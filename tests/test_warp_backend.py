@@ -318,19 +318,31 @@ def test_setup_kernels_match_binning(dtype, device):
     assert ref.faces.numel() > 0 and (ranges.reshape(-1, 4)[:, 1] < ranges.reshape(-1, 4)[:, 0]).any()
 
 
+@pytest.mark.parametrize("rows", [1, 2])
 @pytest.mark.parametrize("mode", [MODES[0], MODES[-1], ("euclidean", "sum", "hard", "surface", False)], ids=_mode_id)
-def test_backward_row_bands_match_one_thread_per_face(mode, monkeypatch):
-    """The CUDA layout of the backward (one thread per face and row band, sums by atomics) run on
-    the CPU gives the gradients of one thread per face, to rounding."""
+def test_backward_row_bands_match_one_thread_per_face(mode, rows, monkeypatch):
+    """The CUDA layout of the backward (one thread per face and band of ``rows`` rows, each into its
+    own slot, then ``band_sum`` in band order) run on the CPU gives the gradients of one thread per
+    face, to rounding, and the same bits on every run (float32, threads over the faces)."""
     from renderers.backends.warp import backend
 
     s = settings_for(mode, image_size=(20, 24))
     fv, tex = scene(b=2, f=12, texture_type=mode[3], seed=5, spread=1.2)
     up = torch.randn(2, 4, 20, 24, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
     whole = render_and_grads(fv, tex, s, "warp", up)
-    monkeypatch.setattr(backend, "_rows_per_thread", lambda height, device: 1)
+    calls = []
+    real_band_sum = backend._band_sum
+    monkeypatch.setattr(backend, "_rows_per_thread", lambda height, device: rows)
+    monkeypatch.setattr(backend, "_band_sum", lambda *a: calls.append(a[5]) or real_band_sum(*a))
     banded = render_and_grads(fv, tex, s, "warp", up)
+    assert calls == [rows, rows]  # the banded path ran, for the corners and the texture
     assert torch.equal(whole[0], banded[0])
     for a, b, what in zip(banded[1:], whole[1:], ("d/d face_vertices", "d/d textures")):
         assert b.abs().sum() > 0
         _close(a, b, 1e-12, 1e-10, what)
+    monkeypatch.setattr(backend, "threads", lambda: 3)
+    monkeypatch.setattr(backend, "_MIN_SPLIT_WORK", 0)  # split the launches over the 3 threads
+    f32 = [render_and_grads(fv.float(), tex.float(), s, "warp", up.float()) for _ in range(3)]
+    for other in f32[1:]:
+        for a, b in zip(f32[0], other):
+            assert torch.equal(a, b)

@@ -4,7 +4,8 @@
 - ``raster.py``: the pair-list function through ``terms.py`` with autograd gradients (the slow
   reference, ``rasterize_autograd``; also what double backward differentiates) and the z-buffer;
 - ``pairs.py``, ``grads.py``, ``function.py``: the default path, the same function over compacted
-  pair sets with a hand-written backward (a ``torch.autograd.Function``);
+  pair sets with a hand-written backward (a ``torch.autograd.Function``), its sums by index in a
+  fixed order on every device (``sums.py``);
 - ``dense.py``: every pixel against every face, the benchmarks' naive baseline.
 """
 
@@ -22,8 +23,8 @@ class TorchRenderer:
     # hand-written first-order backward (function.py); under create_graph=True it differentiates the
     # autograd reference path (raster.py) instead, so second derivatives are exact
     supports_double_backward = True
-    # per-pixel sums use index_add_, which is atomic (order varies) on CUDA
-    deterministic = ("cpu",)
+    # every float sum by index in a fixed order: index_add_ on the CPU, sorted index_put_ on CUDA (sums.py)
+    deterministic = ("cpu", "cuda")
 
     def rasterize(self, face_vertices, textures, settings):
         from .function import rasterize

@@ -32,6 +32,7 @@ from . import grads as G
 from . import pairs as P
 from . import terms as T
 from .raster import rasterize_autograd
+from .sums import add_rows_
 
 # Bytes of working memory per candidate pair (binning.pair_counts), per byte of the dtype: the pair
 # sets kept for the backward, the transients of building them and the per-pixel state. Measured as
@@ -142,21 +143,21 @@ def forward_pass(fv: torch.Tensor, textures: torch.Tensor | None, settings: Rast
     kept = []
     for i, (cov, col) in enumerate(chunks()):
         if soft_alpha:
-            alpha_sum.index_add_(0, cov.pixel, P.neg_log_transmittance(cov))
+            add_rows_(alpha_sum, cov.pixel, P.neg_log_transmittance(cov))
         elif settings.alpha_mode == "sum":
-            alpha_sum.index_add_(0, cov.pixel, P.coverage_value(cov))
+            add_rows_(alpha_sum, cov.pixel, P.coverage_value(cov))
         if needs_hits:
             pix = cov.pixel[P.hits(cov, settings)]
-            count.index_add_(0, pix, torch.ones(pix.shape, **kw))
+            add_rows_(count, pix, torch.ones(pix.shape, **kw))
         if softmax:
             _raise_shift(state, settings, col, rgb_num, rgb_den, first=i == 0)
         col = _shaded(state, settings, cov, col)
         if col is not None:
             if softmax:
-                rgb_num.index_add_(0, col.pixel, col.weight.unsqueeze(-1) * col.colour)
-                rgb_den.index_add_(0, col.pixel, col.weight)
+                add_rows_(rgb_num, col.pixel, col.weight.unsqueeze(-1) * col.colour)
+                add_rows_(rgb_den, col.pixel, col.weight)
             else:
-                rgb_num.index_add_(0, col.pixel, col.colour)
+                add_rows_(rgb_num, col.pixel, col.colour)
         if keep_chunks and lone is not None:
             kept.append((cov, col))
     state.chunks = kept if kept else None

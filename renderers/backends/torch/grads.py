@@ -27,7 +27,7 @@ then, per pair (:func:`chunk_backward`), with w_f = D expo and expo = exp((z~ - 
 
 The clamp, floor and minimum conventions are torch's (inclusive bounds, the lowest index on a tie),
 so the result equals autograd through ``terms.py`` up to rounding. Sums into faces and texels use
-``index_add_`` (index order on the CPU: bit-identical run to run).
+``sums.add_rows_`` (a fixed order on every device: bit-identical run to run).
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ import torch
 from ...constants import AREA_EPS, SOFTPLUS_LINEAR, WSUM_EPS, ZINV_EPS
 from ...settings import RasterSettings
 from .pairs import NEXT, PREV, Colour, Coverage, Faces, _perm, next_prev
+from .sums import add_rows_
 
 
 @dataclass
@@ -170,35 +171,35 @@ def chunk_backward(cov: Coverage, col: Colour | None, faces: Faces, k: PixelFact
         g_colour, g_zp, g_a_rgb = _colour_grads(col, cov, k, settings)
         if acc.tex is not None:
             if settings.texture_type == "vertex":
-                acc.tex.index_add_(0, col.rows.reshape(-1), (col.wn.unsqueeze(-1) * g_colour.unsqueeze(1)).reshape(-1, 3))
+                add_rows_(acc.tex, col.rows.reshape(-1), (col.wn.unsqueeze(-1) * g_colour.unsqueeze(1)).reshape(-1, 3))
             else:
-                acc.tex.index_add_(0, col.rows, g_colour)
+                add_rows_(acc.tex, col.rows, g_colour)
         if acc.xy is None:
             return
         if g_a_rgb is not None:
             g_a = torch.zeros_like(cov.a) if g_a is None else g_a
-            g_a.index_add_(0, col.sub, g_a_rgb)  # rows of sub are distinct: one term each
+            add_rows_(g_a, col.sub, g_a_rgb)  # rows of sub are distinct: one term each
         g_w_rgb, g_z = _wn_and_z_grads(col, faces, g_colour, g_zp, settings)
     if acc.xy is None:
         return
     if settings.dist_mode == "barycentric" and g_a is not None:
         g_w = _barycentric_w_grad(cov, g_a, settings)
         if g_w_rgb is not None:
-            g_w.index_add_(0, col.sub, g_w_rgb)
+            add_rows_(g_w, col.sub, g_w_rgb)
         _add_w_grad(acc, faces, cov.bf, cov.rx, cov.ry, cov.w, g_w)
     elif g_w_rgb is not None:
         sub = col.sub
         _add_w_grad(acc, faces, col.bf, cov.rx.index_select(0, sub), cov.ry.index_select(0, sub), col.w, g_w_rgb)
     if settings.dist_mode == "euclidean" and g_a is not None:
-        acc.xy.index_add_(0, cov.bf, _coverage_xy_grad(cov, g_a, settings))
+        add_rows_(acc.xy, cov.bf, _coverage_xy_grad(cov, g_a, settings))
     if g_z is not None:
-        acc.z.index_add_(0, col.bf, g_z)
+        add_rows_(acc.z, col.bf, g_z)
 
 
 def _add_w_grad(acc: Accumulators, faces: Faces, bf, rx, ry, w, g_w) -> None:
     g_r, g_area = _w_from_edges(rx, ry, faces.area_c.index_select(0, bf), w, g_w)
-    acc.xy.index_add_(0, bf, g_r)  # r = v - p: dLoss/dv_xy = dLoss/dr
-    acc.area.index_add_(0, bf, g_area)
+    add_rows_(acc.xy, bf, g_r)  # r = v - p: dLoss/dv_xy = dLoss/dr
+    add_rows_(acc.area, bf, g_area)
 
 
 def area_backward(fv: torch.Tensor, area: torch.Tensor, g_area_c: torch.Tensor) -> torch.Tensor:

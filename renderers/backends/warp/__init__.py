@@ -8,9 +8,9 @@
   (zero-copy array descriptors; CPU launches split over threads, see ``threads()``).
 
 Importing this package registers the backend; warp itself is imported only by the loader, so
-``import renderers`` works without it. Deterministic: every output and gradient element is
-summed in a fixed order on the CPU; on CUDA the backward's threads of one face add with atomics
-(deterministic to rounding only).
+``import renderers`` works without it. Deterministic on both devices: every output and gradient
+element is summed in a fixed order (on CUDA a face's bands of rows in per-band slots, then added in
+band order).
 """
 
 from __future__ import annotations

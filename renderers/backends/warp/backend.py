@@ -11,8 +11,9 @@ thread. Every output element is written by one kernel thread only on the CPU, so
 gradients are bit-identical run to run, whatever the thread count. On the CPU a forward that a
 backward will follow keeps per-pair records (keep, nearest edge, D, z_p) that the backward reads
 back instead of recomputing them. On CUDA the forward is as deterministic and keeps no records;
-the backward runs a thread per face and band of rows (``_rows_per_thread``) that add into the
-face's gradients with atomics.
+the backward runs a thread per face and band of rows (``_rows_per_thread``), each into its own slot
+of a partial buffer (``_Setup.band_slots``), and ``band_sum`` adds a face's slots in band order: no
+float atomics, so CUDA gradients are bit-identical run to run too.
 """
 
 from __future__ import annotations
@@ -236,10 +237,14 @@ class _Setup:
     CUDA from per-face entries (tile_entries) and a stable torch sort. ``exact`` (B*F*4,) int32
     the ranges narrowed to the pixels that pass the grown-box test; on the CPU ``rec_off`` (B*F,)
     int32 each face's first pair record (the exclusive sums of the exact boxes' pixels) and
-    ``n_records`` their total (None, 0 on CUDA, which keeps no records).
+    ``n_records`` their total (None, 0 on CUDA, which keeps no records). With ``for_backward`` where
+    the backward runs in bands (``_rows_per_thread`` < the image height: CUDA), ``band_slots`` (B*F,)
+    int32 each face's first slot of the partial gradients (exclusive sums of its bands) and
+    ``n_slots`` their total (else None, 0). ``max_rows``: the most pixel rows of any face's ranges.
     """
 
-    def __init__(self, fv: torch.Tensor, settings: RasterSettings, launch: _Launcher, kern: dict):
+    def __init__(self, fv: torch.Tensor, settings: RasterSettings, launch: _Launcher, kern: dict,
+                 for_backward: bool = False):  # fmt: skip
         b, f = fv.shape[:2]
         n_bf = b * f
         dev = fv.device
@@ -262,11 +267,23 @@ class _Setup:
         rows = self.ranges.view(n_bf, 4)
         longest = (rows[:, 3] - rows[:, 2]).max().long() + 1
         self.rec_off, self.n_records = None, 0
+        self.band_slots, self.n_slots = None, 0
+        per_band = _rows_per_thread(h, dev)
+        if for_backward and per_band < h:
+            bands = ((rows[:, 3] - rows[:, 2]).long() // per_band + 1).clamp(min=0)  # empty range: r1 = r0 - 1
+            band_end = torch.cumsum(bands, 0)
+            self.band_slots = (band_end - bands).to(torch.int32)
+            slots = band_end[-1]
+        else:
+            slots = torch.zeros((), dtype=torch.int64, device=dev)
         if on_cpu:
             offsets = torch.cumsum(counts, 0, dtype=torch.int64)
             rec_end = torch.cumsum(n_records, 0, dtype=torch.int64)
-            # one read-back for all: the tile entries and records to allocate, the backward's longest box
-            total, self.n_records, self.max_rows = torch.stack((offsets[-1], rec_end[-1], longest)).tolist()
+            # one read-back for all: the tile entries and records to allocate, the backward's longest
+            # box and its gradient slots
+            total, self.n_records, self.max_rows, self.n_slots = torch.stack(
+                (offsets[-1], rec_end[-1], longest, slots)
+            ).tolist()
             self._check_total(total)
             self._check_total(self.n_records, "pixel-face records")
             self.rec_off = (rec_end - n_records).to(torch.int32)
@@ -280,7 +297,7 @@ class _Setup:
             self.bins = binning.TileBins(offsets, faces, ts, tx, ty)
             return
         ends = torch.cumsum(n_tiles, 0)  # int64
-        total, self.max_rows = torch.stack((ends[-1], longest)).tolist()
+        total, self.max_rows, self.n_slots = torch.stack((ends[-1], longest, slots)).tolist()
         self._check_total(total)
         keys = torch.empty(total, dtype=torch.int32, device=dev)
         faces = torch.empty(total, dtype=torch.int32, device=dev)
@@ -370,7 +387,7 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     kern = K.kernels(_scalar(dt))
     _check_int32(b * 4 * h * w, fv.numel(), tex.numel() if tex is not None else 0)
     launch = _Launcher(dev)
-    setup = _Setup(fv, settings, launch, kern)
+    setup = _Setup(fv, settings, launch, kern, for_backward=record)
     bins = setup.bins
     n_pix = b * h * w
     channels = 4 if rgb_mode is not None else settings.out_channels
@@ -415,21 +432,29 @@ def _forward(fv: torch.Tensor, tex: torch.Tensor | None, settings: RasterSetting
     return rgba, acc, shift, den, winner, depth, setup
 
 
-def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor, max_rows: int):
+def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor, max_rows: int, n_slots: int):
     """Run the backward kernel -> (grad_fv (B, F, 3, 3), grad_tex like tex, None for alpha only).
 
-    saved: (rgba, acc, shift, den, winner, boxes, ranges, exact, rec_off, rec_d, rec_z, rec_code) of
-    the forward (the last three None where it kept no records); max_rows: the most rows of any face's
-    pixel range. tex None with ``settings.alpha_only`` (grad_rgba (B, 1, H, W))."""
-    rgba, acc, shift, den, winner, boxes, ranges, exact, rec_off, rec_d, rec_z, rec_code = saved
+    saved: (rgba, acc, shift, den, winner, boxes, ranges, exact, rec_off, rec_d, rec_z, rec_code,
+    band_slots) of the forward (rec_d, rec_z, rec_code None where it kept no records; band_slots None
+    where the backward is not banded); max_rows: the most rows of any face's pixel range; n_slots: the
+    banded backward's gradient slots (``_Setup``). tex None with ``settings.alpha_only`` (grad_rgba
+    (B, 1, H, W))."""
+    rgba, acc, shift, den, winner, boxes, ranges, exact, rec_off, rec_d, rec_z, rec_code, band_slots = saved
     recorded = rec_d is not None
+    banded = band_slots is not None
     b, f = fv.shape[:2]
     dev, dt = fv.device, fv.dtype
     kern = K.kernels(_scalar(dt))
-    grad_fv = torch.zeros_like(fv)
-    grad_tex = torch.zeros_like(tex) if tex is not None else _dummy(dt, dev)  # (the kernel writes no texel then)
-    tex_in = tex if tex is not None else _dummy(dt, dev)
     texels = tex.shape[2] if tex is not None else 3
+    # the kernel's targets: the gradients themselves, or per-band slots that band_sum adds up
+    slots = n_slots if banded else b * f
+    grad_fv = torch.zeros(slots * 9, dtype=dt, device=dev) if banded else torch.zeros_like(fv)
+    if tex is None:
+        grad_tex = _dummy(dt, dev)  # (the kernel writes no texel then)
+    else:
+        grad_tex = torch.zeros(slots * texels * 3, dtype=dt, device=dev) if banded else torch.zeros_like(tex)
+    tex_in = tex if tex is not None else _dummy(dt, dev)
     s = settings
     T = _scalar(dt)
     dist, alpha, rgb, tmode, ds = mode_codes(s)
@@ -446,12 +471,29 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor,
     tail = [_wp(rgba.reshape(-1), T), _wp(acc, T), _wp(shift, T), _wp(den, T), _wp(winner, wp.int32),
             _wp(grad_rgba.reshape(-1), T), _wp(grad_fv.reshape(-1), T), _wp(grad_tex.reshape(-1), T)]  # fmt: skip
     # CPU: one thread per face (launches split over cores by faces). CUDA: one thread per face and
-    # band of rows of its box, so that big faces spread over many threads (sums by atomics)
+    # band of rows of its box, so that big faces spread over many threads (banded: per-band slots)
     rows = _rows_per_thread(s.height, dev)
     bands = max(-(-max_rows // rows), 1)
-    _Launcher(dev)(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev),
-                   lambda lo: head + scalars + [lo, rows] + tail, outer=bands)  # fmt: skip
+    band_in = [_wp(band_slots if banded else _dummy(torch.int32, dev), wp.int32), int(banded)]
+    launch = _Launcher(dev)
+    launch(kern["backward"], _face_bounds(ranges.reshape(b * f, 4), dev),
+           lambda lo: head + scalars + [lo, rows] + band_in + tail, outer=bands)  # fmt: skip
+    if banded:
+        grad_fv = _band_sum(launch, kern, grad_fv, band_slots, ranges, rows, 9, fv)
+        if tex is not None:
+            grad_tex = _band_sum(launch, kern, grad_tex, band_slots, ranges, rows, texels * 3, tex)
     return grad_fv, (grad_tex if tex is not None else None)
+
+
+def _band_sum(launch: _Launcher, kern: dict, partial: torch.Tensor, band_slots: torch.Tensor, ranges: torch.Tensor,
+              rows: int, width: int, like: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    """The per-face sums (in band order) of a banded backward's partial gradients: ``like``'s shape,
+    ``width`` entries per face (9 corner values, or texels * 3)."""
+    out = torch.empty_like(like)  # every entry written by band_sum
+    T = _scalar(like.dtype)
+    args = [_wp(partial, T), _wp(band_slots, wp.int32), _wp(ranges, wp.int32), rows, width, _wp(out.reshape(-1), T)]
+    launch(kern["band_sum"], [(0, out.numel())], lambda lo: args)
+    return out
 
 
 def _rows_per_thread(height: int, device: torch.device) -> int:
@@ -476,7 +518,8 @@ def _background(kern: dict, rgb: tuple):
 
 def _saved_setup(setup: _Setup) -> tuple:
     """What the backward reads of a forward's setup (the tail of _backward's ``saved``)."""
-    return setup.boxes, setup.ranges, setup.exact, setup.rec_off, setup.rec_d, setup.rec_z, setup.rec_code
+    records = (setup.rec_off, setup.rec_d, setup.rec_z, setup.rec_code)
+    return (setup.boxes, setup.ranges, setup.exact, *records, setup.band_slots)
 
 
 class _Rasterize(torch.autograd.Function):
@@ -487,7 +530,7 @@ class _Rasterize(torch.autograd.Function):
         fv = face_vertices.detach().contiguous()
         tex = textures.detach().contiguous()
         rgba, acc, shift, den, winner, _, setup = _forward(fv, tex, settings, record=any(ctx.needs_input_grad[:2]))
-        ctx.settings, ctx.max_rows, ctx.rec_lease = settings, setup.max_rows, setup.rec_lease
+        ctx.settings, ctx.sizes, ctx.rec_lease = settings, (setup.max_rows, setup.n_slots), setup.rec_lease
         ctx.save_for_backward(fv, tex, rgba, acc, shift, den, winner, *_saved_setup(setup))
         return rgba
 
@@ -497,7 +540,7 @@ class _Rasterize(torch.autograd.Function):
         fv, tex, *saved = ctx.saved_tensors
         if not (ctx.needs_input_grad[0] or ctx.needs_input_grad[1]):
             return None, None, None
-        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, saved, grad_rgba, ctx.max_rows)
+        grad_fv, grad_tex = _backward(fv, tex, ctx.settings, saved, grad_rgba, *ctx.sizes)
         return (
             grad_fv if ctx.needs_input_grad[0] else None,
             grad_tex if ctx.needs_input_grad[1] else None,
@@ -513,7 +556,7 @@ class _RasterizeAlpha(torch.autograd.Function):
     def forward(ctx, face_vertices, settings):
         fv = face_vertices.detach().contiguous()
         alpha, acc, shift, den, winner, _, setup = _forward(fv, None, settings, record=ctx.needs_input_grad[0])
-        ctx.settings, ctx.max_rows, ctx.rec_lease = settings, setup.max_rows, setup.rec_lease
+        ctx.settings, ctx.sizes, ctx.rec_lease = settings, (setup.max_rows, setup.n_slots), setup.rec_lease
         ctx.save_for_backward(fv, alpha, acc, shift, den, winner, *_saved_setup(setup))
         return alpha
 
@@ -523,7 +566,7 @@ class _RasterizeAlpha(torch.autograd.Function):
         fv, *saved = ctx.saved_tensors
         if not ctx.needs_input_grad[0]:
             return None, None
-        grad_fv, _ = _backward(fv, None, ctx.settings, saved, grad_alpha, ctx.max_rows)
+        grad_fv, _ = _backward(fv, None, ctx.settings, saved, grad_alpha, *ctx.sizes)
         return grad_fv, None
 
 
@@ -534,7 +577,7 @@ class WarpRenderer:
     devices = ("cpu", "cuda")
     supports_float64 = True
     supports_double_backward = False  # hand-written backward kernel: create_graph=True raises
-    deterministic = ("cpu",)  # CPU: every element written by one thread; CUDA: backward atomics
+    deterministic = ("cpu", "cuda")  # every element summed in a fixed order (CUDA backward: band slots)
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings) -> torch.Tensor:
         """face_vertices (B, F, 3, 3), textures (B, F, R*R, 3) or (B, F, 3, 3) -> rgba (B, 4, H, W).

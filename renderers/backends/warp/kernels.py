@@ -18,8 +18,8 @@ term by term:
   hand-derived contribution to dLoss/d(corners) (and to its vertex colours) in registers and to
   dLoss/d(texels) of its own face. A face's gradients are summed in a fixed pixel order. On CUDA the same kernel
   runs one thread per face and band of rows of its box (big faces would otherwise leave most of
-  the GPU idle) and the threads of one face add into its gradients with atomics: gradients are
-  bit-identical run to run on the CPU, to rounding on CUDA.
+  the GPU idle); each band's thread writes its own slot of a partial buffer and ``band_sum`` adds a
+  face's slots in band order. No float atomics: gradients are bit-identical run to run on both devices.
 - ``face_setup`` / ``tile_entries`` / ``tile_place``: per-face grown boxes, pixel ranges and tile
   entries (the torch functions of ``binning`` are their reference); on the CPU, per-tile counts
   and a one-thread counting sort (``tile_place``) instead of entries and a sort.
@@ -1283,6 +1283,8 @@ def _build_kernels(T):
         recorded: int,
         face_offset: int,
         rows_per_thread: int,
+        band_slots: wp.array(dtype=wp.int32),
+        banded: int,
         rgba: wp.array(dtype=T),
         acc_in: wp.array(dtype=T),
         shift_in: wp.array(dtype=T),
@@ -1294,9 +1296,13 @@ def _build_kernels(T):
     ):
         """One thread per face (CPU; per face and band of rows on CUDA): the pairs of the face's exact
         box and row_span, the forward's. With ``recorded`` (the forward's pair records: forward_tiles
-        with ``record``), each pair's keep, edge, D and z_p are read back instead of recomputed."""
-        # bands are the slow launch dimension: neighbouring threads work on different faces, so the
-        # atomics of one CUDA warp go to different addresses
+        with ``record``), each pair's keep, edge, D and z_p are read back instead of recomputed.
+
+        Each thread owns one gradient slot and is the only one to write it (plain read-modify-writes,
+        no atomics): slot bf (``banded`` 0: grad_fv (B*F*9,) and grad_tex are the gradients), or with
+        ``banded`` the slot ``band_slots[bf] + band`` of a partial buffer (9 and texels * 3 entries per
+        slot) that ``band_sum`` then adds up per face in band order."""
+        # bands are the slow launch dimension: neighbouring threads work on different faces
         chunk, i = wp.tid()
         bf = i + face_offset
         b = bf // n_faces
@@ -1315,8 +1321,12 @@ def _build_kernels(T):
         rcols = int(0)  # noqa: UP018
         if recorded != 0:
             rbase, rcols = record_base(exact, rec_off, bf)
-        base = bf * 9
         tbase = bf * texels * 3
+        slot = bf
+        if banded != 0:
+            slot = int(band_slots[bf]) + chunk
+        gbase = slot * 9  # this thread's corner gradients
+        gtbase = slot * texels * 3  # and texel / vertex-colour gradients
         face = load_face(fv, bf)
         cull = cull_of(face, thr)  # (row_span's per-face part, once per face)
         g0 = vec3(zero, zero, zero)
@@ -1406,10 +1416,10 @@ def _build_kernels(T):
                     gwn1 = gc0 * tex[tbase + 3] + gc1 * tex[tbase + 4] + gc2 * tex[tbase + 5]
                     gwn2 = gc0 * tex[tbase + 6] + gc1 * tex[tbase + 7] + gc2 * tex[tbase + 8]
                 elif gc0 != zero or gc1 != zero or gc2 != zero:
-                    t = tbase + 3 * texel_of(wn, tex_r)
-                    wp.atomic_add(grad_tex, t, gc0)
-                    wp.atomic_add(grad_tex, t + 1, gc1)
-                    wp.atomic_add(grad_tex, t + 2, gc2)
+                    t = gtbase + 3 * texel_of(wn, tex_r)
+                    grad_tex[t] = grad_tex[t] + gc0
+                    grad_tex[t + 1] = grad_tex[t + 1] + gc1
+                    grad_tex[t + 2] = grad_tex[t + 2] + gc2
                 gt0 += wn[0] * gc
                 gt1 += wn[1] * gc
                 gt2 += wn[2] * gc
@@ -1420,17 +1430,40 @@ def _build_kernels(T):
                 g1 += vec3(gx1, gy1, gz1)
                 g2 += vec3(gx2, gy2, gz2)
         for k in range(3):
-            wp.atomic_add(grad_fv, base + k, g0[k])
-            wp.atomic_add(grad_fv, base + 3 + k, g1[k])
-            wp.atomic_add(grad_fv, base + 6 + k, g2[k])
+            grad_fv[gbase + k] = grad_fv[gbase + k] + g0[k]
+            grad_fv[gbase + 3 + k] = grad_fv[gbase + 3 + k] + g1[k]
+            grad_fv[gbase + 6 + k] = grad_fv[gbase + 6 + k] + g2[k]
         if rgb_on != 0 and tex_mode == VERTEX:
             for k in range(3):
-                wp.atomic_add(grad_tex, tbase + k, gt0[k])
-                wp.atomic_add(grad_tex, tbase + 3 + k, gt1[k])
-                wp.atomic_add(grad_tex, tbase + 6 + k, gt2[k])
+                grad_tex[gtbase + k] = grad_tex[gtbase + k] + gt0[k]
+                grad_tex[gtbase + 3 + k] = grad_tex[gtbase + 3 + k] + gt1[k]
+                grad_tex[gtbase + 6 + k] = grad_tex[gtbase + 6 + k] + gt2[k]
+
+    @wp.kernel(enable_backward=False)
+    def band_sum(
+        partial: wp.array(dtype=T),
+        band_slots: wp.array(dtype=wp.int32),
+        ranges: wp.array(dtype=wp.int32),
+        rows_per_thread: int,
+        width: int,
+        out: wp.array(dtype=T),
+    ):
+        """out[bf * width + k] = sum over the bands j of face bf, in order j = 0, 1, ..., of
+        partial[(band_slots[bf] + j) * width + k]: the banded backward's per-face sums in a fixed
+        order (so run to run bit-identical). A face's bands are those of its pixel rows r0..r1
+        (``ranges``), ``rows_per_thread`` each, as in ``backward``."""
+        i = wp.tid()
+        bf = i // width
+        k = i - bf * width
+        n = (int(ranges[4 * bf + 3]) - int(ranges[4 * bf + 2])) // rows_per_thread + 1
+        first = int(band_slots[bf])
+        s = zero
+        for j in range(n):
+            s = s + partial[(first + j) * width + k]
+        out[i] = s
 
     return {"forward": forward, "forward_tiles": forward_tiles, "backward": backward, "face_setup": face_setup,
-            "tile_entries": tile_entries, "tile_place": tile_place, "vec3": vec3}  # fmt: skip
+            "tile_entries": tile_entries, "tile_place": tile_place, "band_sum": band_sum, "vec3": vec3}  # fmt: skip
 
 
 # Both scalar types are built at import, always in the same order: warp hashes a module over all of
@@ -1439,6 +1472,6 @@ _KERNELS = {wp.float32: _build_kernels(wp.float32), wp.float64: _build_kernels(w
 
 
 def kernels(scalar_type) -> dict:
-    """{"forward", "forward_tiles", "backward", "face_setup", "tile_entries", "tile_place", "vec3"} for
+    """{"forward", "forward_tiles", "backward", "face_setup", "tile_entries", "tile_place", "band_sum", "vec3"} for
     ``wp.float32`` or ``wp.float64``."""
     return _KERNELS[scalar_type]
