@@ -15,6 +15,7 @@ from vmr.adapt.many import (
     SUMMARY_MD,
     ManySettings,
     add_adapt_many_command,
+    missing_inputs,
     read_video_list,
     run_many,
     run_video,
@@ -47,7 +48,7 @@ def pool_run(inputs):
     out = inputs["root"] / "pool"
     argv = ["adapt-many", "--videos", inputs["root"] / "videos.txt", "--out", out, "--checkpoint", inputs["model"],
             "--workers", 2, *ADAPT, "--quiet"]  # fmt: skip
-    with pytest.MonkeyPatch.context() as mp:
+    with pytest.MonkeyPatch.context() as mp, pytest.warns(UserWarning, match="1 of 3 videos .* broken: no masks"):
         rc = run_vmr(argv, add_adapt_many_command, mp)
     return {"rc": rc, "out": out, "summary": json.loads((out / SUMMARY_JSON).read_text())}
 
@@ -184,3 +185,22 @@ def test_ray_missing_is_one_line_naming_the_extra(inputs, monkeypatch, capsys, t
     err = capsys.readouterr().err.strip()
     assert err.startswith("vmr adapt-many: error: --ray needs Ray") and ".[ray]" in err and "\n" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_missing_paths_are_named_before_any_video_runs(inputs, tmp_path, monkeypatch):
+    """A missing video or masks folder is one warning up front (the batch still runs the others)."""
+    from vmr.adapt import many
+
+    root = inputs["root"]
+    jobs = read_video_list(f"{root / 'bird1'},{root / 'no_such_video.mp4'},{root / 'bird2'} {root / 'nope'} b2")
+    assert missing_inputs(jobs) == [f"no_such_video: no video {root / 'no_such_video.mp4'}",
+                                    f"b2: no masks {root / 'nope'}"]  # fmt: skip
+    def pool(pending, settings, out, workers, on_row):  # no adaptation: every video a failed row
+        for job in pending:
+            on_row(many.failed_record(job, RuntimeError("not run in this test")))
+
+    monkeypatch.setattr(many, "run_pool", pool)
+    settings = ManySettings(model=str(inputs["model"]), image_size=64, config=None, threads=1)
+    with pytest.warns(UserWarning, match=r"2 of 3 videos to adapt will fail: no_such_video: no video .*; b2: no masks"):
+        rows = run_many(jobs, settings, tmp_path / "out", progress=False)
+    assert [r["name"] for r in rows] == ["bird1", "no_such_video", "b2"]  # all three still went to the pool

@@ -13,7 +13,8 @@ the video's file stem or folder name) is its output folder ``DIR/<name>/``.
 Every video is resumable: ``adapt(..., resume=True)`` continues an interrupted video after its last
 finished window (its ``adapt.ckpt.pt``). A video whose ``DIR/<name>/done.json`` exists (written
 atomically after its outputs) is skipped. A video that fails is reported (status "failed" and its
-error line) and the others go on; the command exits 1 when any failed.
+error line) and the others go on; the command exits 1 when any failed. Videos and masks paths that do
+not exist here are named in one warning before any video runs (:func:`missing_inputs`).
 
 At the end: a table (per video: frames, windows, seconds, J before / after where scored, status),
 printed and written to ``DIR/summary.md``, and ``DIR/summary.json`` (:func:`write_summary`).
@@ -33,6 +34,7 @@ import json
 import math
 import shlex
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,6 +121,19 @@ def read_video_list(spec: str) -> list[VideoJob]:
                              "them a name (third field)")  # fmt: skip
         seen[job.name] = job
     return jobs
+
+
+def missing_inputs(jobs: list[VideoJob]) -> list[str]:
+    """One line per job whose video or masks path does not exist ("name: no video PATH" /
+    "name: no masks PATH"), in the list's order: :func:`run_many` warns about them before any
+    video runs (they still run, and fail alone)."""
+    lines = []
+    for job in jobs:
+        if not Path(job.video).exists():
+            lines.append(f"{job.name}: no video {job.video}")
+        elif job.masks is not None and not Path(job.masks).exists():
+            lines.append(f"{job.name}: no masks {job.masks}")
+    return lines
 
 
 # ------------------------------------------------------------------------------ one video
@@ -307,6 +322,10 @@ def run_many(jobs: list[VideoJob], settings: ManySettings, out, workers: int = 1
             pending.append(job)
         else:
             rows[job.name] = skipped
+    missing = missing_inputs(pending)
+    if missing:  # said before the others' long runs, not only in the summary at the end
+        warnings.warn(f"{len(missing)} of {len(pending)} videos to adapt will fail: " + "; ".join(missing),
+                      stacklevel=2)  # fmt: skip
     if progress:
         print(f"{len(jobs)} videos: {len(rows)} already done, {len(pending)} to adapt "
               f"({'Ray' if ray else f'{min(workers, max(len(pending), 1))} worker processes'}, "
