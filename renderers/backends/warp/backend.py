@@ -449,6 +449,7 @@ def _backward(fv, tex, settings: RasterSettings, saved, grad_rgba: torch.Tensor,
     texels = tex.shape[2] if tex is not None else 3
     # the kernel's targets: the gradients themselves, or per-band slots that band_sum adds up
     slots = n_slots if banded else b * f
+    _check_int32(slots * texels * 3)
     grad_fv = torch.zeros(slots * 9, dtype=dt, device=dev) if banded else torch.zeros_like(fv)
     if tex is None:
         grad_tex = _dummy(dt, dev)  # (the kernel writes no texel then)
@@ -498,8 +499,8 @@ def _band_sum(launch: _Launcher, kern: dict, partial: torch.Tensor, band_slots: 
 
 def _rows_per_thread(height: int, device: torch.device) -> int:
     """Rows of a face's box one backward thread walks: all of them on CPU (one thread per face,
-    nothing shared between threads), 1 or 2 on CUDA (threads of one face add into its gradients
-    with atomics; threads past the box's last row return at once)."""
+    nothing shared between threads), 1 or 2 on CUDA (each thread of a face writes its own slot of
+    the partial gradients; threads past the box's last row return at once)."""
     if device.type != "cuda":
         return max(height, 1)
     return 1 if height <= 256 else 2
