@@ -268,22 +268,22 @@ class _Setup:
         longest = (rows[:, 3] - rows[:, 2]).max().long() + 1
         self.rec_off, self.n_records = None, 0
         self.band_slots, self.n_slots = None, 0
+        slots = ()  # the banded backward's slot total, read back with the other sizes
         per_band = _rows_per_thread(h, dev)
         if for_backward and per_band < h:
             bands = ((rows[:, 3] - rows[:, 2]).long() // per_band + 1).clamp(min=0)  # empty range: r1 = r0 - 1
             band_end = torch.cumsum(bands, 0)
             self.band_slots = (band_end - bands).to(torch.int32)
-            slots = band_end[-1]
-        else:
-            slots = torch.zeros((), dtype=torch.int64, device=dev)
+            slots = (band_end[-1],)
         if on_cpu:
             offsets = torch.cumsum(counts, 0, dtype=torch.int64)
             rec_end = torch.cumsum(n_records, 0, dtype=torch.int64)
             # one read-back for all: the tile entries and records to allocate, the backward's longest
             # box and its gradient slots
-            total, self.n_records, self.max_rows, self.n_slots = torch.stack(
-                (offsets[-1], rec_end[-1], longest, slots)
+            total, self.n_records, self.max_rows, *n_slots = torch.stack(
+                (offsets[-1], rec_end[-1], longest, *slots)
             ).tolist()
+            self.n_slots = n_slots[0] if n_slots else 0
             self._check_total(total)
             self._check_total(self.n_records, "pixel-face records")
             self.rec_off = (rec_end - n_records).to(torch.int32)
@@ -297,7 +297,8 @@ class _Setup:
             self.bins = binning.TileBins(offsets, faces, ts, tx, ty)
             return
         ends = torch.cumsum(n_tiles, 0)  # int64
-        total, self.max_rows, self.n_slots = torch.stack((ends[-1], longest, slots)).tolist()
+        total, self.max_rows, *n_slots = torch.stack((ends[-1], longest, *slots)).tolist()
+        self.n_slots = n_slots[0] if n_slots else 0
         self._check_total(total)
         keys = torch.empty(total, dtype=torch.int32, device=dev)
         faces = torch.empty(total, dtype=torch.int32, device=dev)
