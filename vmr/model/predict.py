@@ -4,10 +4,11 @@
 --out DIR [--renderer auto] [--device cpu] [--image-size S]``
 
 Framing (the project's one crop rule, :mod:`vmr.data.crop`): with a mask, the padded square around
-the mask's box (without ``--mask`` or ``--box``, an image with a partly transparent alpha channel, e.g. a
-background-removed cutout, is its own mask: crop source "alpha"); with a box (the object's tight box, continuous pixel edges x0, y0, x1, y1), the
-padded square around it; otherwise the whole image as one square (side max(H, W), centred, no
-padding; the part outside the image is black, as the rule's "constant" border). The crop is
+the mask's box (without ``--mask`` or ``--box``, an image with a partly transparent alpha channel,
+e.g. a background-removed cutout, is its own mask: crop source "alpha"); with a box (the object's
+tight box, continuous pixel edges x0, y0, x1, y1), the padded square around it; otherwise the
+whole image as one square (side max(H, W), centred, no padding; the part outside the image is
+black, as the rule's "constant" border). The crop is
 resampled to S x S (the model's input size: ``--image-size``, else the model file's
 ``meta["image_size"]``, else :data:`DEFAULT_IMAGE_SIZE`).
 
@@ -400,19 +401,20 @@ class Predictor:
         rec, image = self.reconstruct(crop)
         faces = self.model.faces
         mask = None if inp.mask is None else torch.from_numpy(record.crop_mask(inp.mask))[None].to(self.device)
-        hypotheses = None
+        hypotheses = iou = None  # iou: the render's silhouette at the model's input size against the cropped mask
         if cfg.camera_hypotheses > 1:
             if mask is None:
                 raise ValueError(f"{inp.path}: camera hypotheses are scored against a mask; give --mask (or a "
                                  "cutout with alpha) for every image, or --camera-hypotheses 1")  # fmt: skip
-            rec, hypotheses = self.best_azimuth(rec, mask)
+            rec, hypotheses, iou = self.best_azimuth(rec, mask)
+        elif mask is not None:
+            iou = self.silhouette_iou(rec, mask)
         texture = to_uint8(uv_texture(rec.prediction.flow, image, cfg.texture_size)[0])
         big, camera = overlay_view(record, rec.camera, cfg)
         rgba = render_shaded(rec.verts, faces, camera, big.size, self.renderer, cfg)[0]
         overlay = paste_render(inp.rgb, rgba.permute(1, 2, 0).cpu().numpy(), big, cfg.overlay_opacity)
         side_cam = side_camera(rec.verts, rec.camera.z_offset)
         side = render_shaded(rec.verts, faces, side_cam, cfg.side_size, self.renderer, cfg, background=(1.0, 1.0, 1.0))
-        iou = None if mask is None else self.silhouette_iou(rec, mask)
         return ImagePrediction(inp, record, source, crop, rec.verts[0].cpu().numpy(), faces.cpu().numpy(),
                                rec.prediction.cam[0].cpu().numpy(), rec.prediction.beta[0].cpu().numpy(), texture,
                                overlay, to_uint8(side[0, :3]), iou,
@@ -423,15 +425,17 @@ class Predictor:
         mr = renderers.MeshRenderer(display_settings(self.image_size), renderer=self.renderer)
         return float(mask_iou(mr.silhouette(rec.verts, self.model.faces, rec.camera), mask)[0])
 
-    def best_azimuth(self, rec: Reconstruction, mask: torch.Tensor) -> tuple[Reconstruction, dict]:
+    def best_azimuth(self, rec: Reconstruction, mask: torch.Tensor) -> tuple[Reconstruction, dict, float]:
         """``rec`` turned by the azimuth (of ``config.camera_hypotheses``) whose silhouette best matches ``mask``,
-        and {"azimuth_degrees", "mask_iou" (one per azimuth), "kept_degrees"}; ties keep the smaller azimuth."""
+        {"azimuth_degrees", "mask_iou" (one per azimuth), "kept_degrees"} and the kept turn's mask IoU; ties keep
+        the smaller azimuth."""
         n = self.config.camera_hypotheses
         azimuths = [360.0 * k / n for k in range(n)]
         turned = [with_camera_offset(rec, azimuth_quaternion(a, rec.verts.dtype, rec.verts.device)) for a in azimuths]
         scores = [self.silhouette_iou(r, mask) for r in turned]
         best = int(np.argmax(scores))
-        return turned[best], {"azimuth_degrees": azimuths, "mask_iou": scores, "kept_degrees": azimuths[best]}
+        info = {"azimuth_degrees": azimuths, "mask_iou": scores, "kept_degrees": azimuths[best]}
+        return turned[best], info, scores[best]
 
     def write(self, pred: ImagePrediction, out, stem: str) -> dict:
         """Write the files of one prediction into ``out`` (module docstring); returns the JSON record."""
