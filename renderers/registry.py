@@ -38,6 +38,11 @@ class Renderer(Protocol):
             (tests/conformance/test_double_backward.py checks both).
         deterministic: device types on which repeated calls give bit-identical outputs and
             gradients (no floating-point atomics whose order varies run to run).
+
+    Optional: ``reentrant(settings) -> tuple[str, ...]``, the device types on which, in those
+    settings' modes, backward passes of one forward call give bit-identical gradients (what
+    gradcheck's reentrancy check runs) although repeated forward calls may not; see
+    :meth:`Backend.reentrant`.
     """
 
     name: str
@@ -167,6 +172,15 @@ class Backend:
     supports_float64 = property(lambda self: bool(self._impl.supports_float64))
     supports_double_backward = property(lambda self: bool(self._impl.supports_double_backward))
     deterministic = property(lambda self: tuple(self._impl.deterministic))
+
+    def reentrant(self, settings: RasterSettings) -> tuple[str, ...]:
+        """Device types on which backward passes of one forward call in ``settings``' modes give
+        bit-identical gradients (``retain_graph``; gradcheck's reentrancy check): those of
+        ``deterministic`` and those the backend's own ``reentrant(settings)`` names (a backend
+        whose forward sums vary run to run but whose backward sums in a fixed order)."""
+        own = getattr(self._impl, "reentrant", None)
+        extra = tuple(own(settings)) if callable(own) else ()
+        return tuple(dict.fromkeys(self.deterministic + extra))
 
     def rasterize(self, face_vertices: torch.Tensor, textures: torch.Tensor, settings: RasterSettings | None = None,
                   **overrides) -> torch.Tensor:  # fmt: skip

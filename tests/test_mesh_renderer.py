@@ -223,7 +223,8 @@ def test_get_returns_a_validating_handle():
     with pytest.raises(AttributeError, match="read-only"):
         h.name = "other"
     assert not any(callable(getattr(h, a, None)) for a in dir(h) if not a.startswith("_") and a not in
-                   ("rasterize", "zbuffer"))  # fmt: skip
+                   ("rasterize", "zbuffer", "reentrant"))  # fmt: skip
+    assert h.reentrant(SETTINGS) == h.deterministic  # deterministic implies reentrant
 
 
 def test_handle_forwards_plain_backend_attributes_only():
@@ -250,6 +251,17 @@ def test_handle_forwards_plain_backend_attributes_only():
         h.rasterize(torch.zeros(2, 3, 3), torch.zeros(1, 2, 3, 3), image_size=4)
     out = h.rasterize(torch.rand(1, 2, 3, 3) + 2, torch.zeros(1, 2, 3, 3), image_size=4, texture_type="vertex")
     assert out.shape == (1, 4, 4, 4)
+    assert h.reentrant(SETTINGS) == ("cpu",)  # no reentrant of its own: its determinism
+
+    class FixedOrderBackward(Fake):
+        deterministic = ()
+        devices = ("cpu", "cuda")
+
+        def reentrant(self, settings):
+            return ("cuda",) if settings.rgb_mode == "softmax" else ()
+
+    h = renderers.get(FixedOrderBackward())
+    assert h.reentrant(SETTINGS) == ("cuda",) and h.reentrant(SETTINGS.replace(rgb_mode="hard")) == ()
 
 
 def test_face_check_cache_survives_pickling_and_new_tensors_are_checked():

@@ -20,11 +20,12 @@ def _ids(m):
     return "-".join(str(v) for v in m.values())
 
 
-def _nondet_tol(backend) -> float:
-    """gradcheck runs the backward twice and compares: exactly for a backend that declares itself
-    deterministic on this device, to rounding level (1e-12 absolute, float64) for one that sums
-    with atomics there."""
-    return 0.0 if DEVICE.type in renderers.get(backend).deterministic else 1e-12
+def _nondet_tol(backend, settings) -> float:
+    """gradcheck runs the backward twice and compares: exactly for a backend that declares its
+    backward reentrant on this device in these modes (``Backend.reentrant``: deterministic, or
+    summing its gradients in a fixed order), to rounding level (1e-12 absolute, float64) for one
+    that sums with atomics there."""
+    return 0.0 if DEVICE.type in renderers.get(backend).reentrant(settings) else 1e-12
 
 
 def _function(backend, settings):
@@ -42,7 +43,7 @@ def test_gradcheck_float64(backend, mode):
     # fast_mode compares v^T J u along random directions with central differences of the forward
     assert torch.autograd.gradcheck(
         _function(backend, settings), (fv, tex), eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=True,
-        nondet_tol=_nondet_tol(backend),
+        nondet_tol=_nondet_tol(backend, settings),
     )
 
 
@@ -54,7 +55,7 @@ def test_gradcheck_full_jacobian(backend, mode):
     fv = random_soup(b=1, f=2, seed=5, span=0.7).requires_grad_(True)
     tex = random_textures(fv, settings, r=2).requires_grad_(True)
     assert torch.autograd.gradcheck(_function(backend, settings), (fv, tex), eps=1e-6, atol=1e-6, rtol=1e-4,
-                                    nondet_tol=_nondet_tol(backend))
+                                    nondet_tol=_nondet_tol(backend, settings))
 
 
 def test_gradients_are_not_trivially_zero(backend):

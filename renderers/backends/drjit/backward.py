@@ -1,7 +1,7 @@
 """A hand-written backward pass of the common modes, one kernel over the pixel-face pairs.
 
 Covered (:func:`supported`): ``dist_mode="euclidean"``, ``alpha_mode`` "prod" or "sum",
-``rgb_mode="softmax"``, both texture types, either facing; for ``channels="alpha"``
+``rgb_mode`` "softmax" or "hard", both texture types, either facing; for ``channels="alpha"``
 (:func:`supported_alpha`, :func:`alpha_backward`) euclidean with prod or sum alpha, whatever the
 RGB settings: the alpha-only pair kernel alone. Every other mode combination keeps Dr.Jit's
 reverse-mode AD (``renderer._Forward``, ``renderer._AlphaForward``).
@@ -13,7 +13,7 @@ S0 and the output rgb). From them and the output gradients, one small per-pixel 
     ka  = dA/dL-ish factor: gA * exp(L) (prod) or gA / F (sum)
     u_c = g_c / S0,   wv = sum_c g_c rgb_c / S0
 
-and then a single pass over the pairs recomputes each pair's terms (the same formulas as
+and then a single pass over the pairs (softmax RGB) recomputes each pair's terms (the same formulas as
 ``terms.pair_terms``, which follow ``renderers/backends/torch/terms.py``) and applies the chain
 rule by hand:
 
@@ -26,14 +26,26 @@ rule by hand:
     ``renderers.constants``). Pass 1 records that edge and the inside test in each pair's code
     (``passes.pair_code``): only that edge's segment is recomputed here, bit for bit the forward's.
 
-The 9 corner gradients (and 3 texel / 9 corner-colour gradients) of each pair are scatter-added
-into the face arrays. On LLVM: the corner and corner-colour ones as packets of 4 into per-thread
-copies (``FACE_STRIDE``, ``arrays.face_mode``), the texel ones by one lane per face over its run
-of pairs (:func:`_texel_runs`). Elsewhere with ``ReduceMode.Local``, which pre-reduces within
-packets (pairs are face-major).
+Hard RGB: the alpha pair kernel over every kept pair (``passes.PixelState.sel_alpha``), and one
+over the winners (one pair per covered pixel): d rgb / d col = 1, so a winner adds the pixel's
+rgb gradient g to its texel, or g w'_k to its corner colours and, through w', to its corners'
+x and y (the winner and the texel are discrete choices).
+
+The pair kernels leave each lane's gradients (9 corner, and 3 texel or 9 corner-colour ones);
+they are summed into the face arrays in one of two ways (:func:`face_runs`):
+
+- on CUDA in a fixed order (:func:`_sum_by_runs`): pairs are face-major, so a face's lanes are
+  one run; one lane per face adds its run in lane order, in registers (and into its own texels).
+  Two backward passes of one forward give the same bits, whatever the threads.
+- on LLVM by scatter-adds (:func:`_sum_by_scatter`): the corner and corner-colour ones as
+  packets of 4 into per-thread copies (``FACE_STRIDE``, ``arrays.face_mode``), the texel ones by
+  one lane per face over its run of pairs (:func:`_texel_runs`); the threads' blocks set the
+  order of a sum.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import drjit as dr
 
@@ -44,12 +56,27 @@ from .arrays import SCATTER_MODE, Consts, Dims, face_mode, padded
 from .freeze import run
 from .pairs import PairArrays, subset
 
+# How the backward sums each face's lanes: None by Dr.Jit backend (CUDA: :func:`_sum_by_runs`,
+# in a fixed order; LLVM: :func:`_sum_by_scatter`, per-thread copies), True / False force
+# either (the tests run the CUDA layout on LLVM). Part of the frozen phases' keys.
+FACE_RUNS = None
+
+
+def face_runs(t) -> bool:
+    """Whether the backward sums per face in lane order (:func:`_sum_by_runs`, deterministic)."""
+    return (not _is_llvm(t)) if FACE_RUNS is None else bool(FACE_RUNS)
+
+
+def runs_on(device_type: str) -> bool:
+    """:func:`face_runs` for a torch device type ("cpu": LLVM, "cuda": CUDA)."""
+    return device_type != "cpu" if FACE_RUNS is None else bool(FACE_RUNS)
+
 
 def supported(settings) -> bool:
     return (
         settings.dist_mode == "euclidean"
         and settings.alpha_mode in ("prod", "sum")
-        and settings.rgb_mode == "softmax"
+        and settings.rgb_mode in ("softmax", "hard")
     )
 
 
@@ -83,71 +110,191 @@ def _backward_phase(static, fv, tex, pairs: PairArrays, code, sel_rgb, sel_alpha
     allocated here (memsets of the recorded sizes: the sizes are part of ``static``); targets
     passed in would be copied on every replay (Dr.Jit copies a scatter target that is also
     referenced elsewhere)."""
-    t, modes, n_pixels, hw, texels, n_fv, n_tex, want_fv, want_tex = static
-    gfv = _nine_target(t, n_fv) if want_fv else None
-    # vertex colours are per face (_nine_target); surface texels: _texel_runs on LLVM, else SCATTER_MODE
-    runs = want_tex and modes.texture_type == "surface" and _is_llvm(t)
-    if want_tex and not runs:
-        gtex = _nine_target(t, n_tex) if modes.texture_type == "vertex" else dr.zeros(t.Float, n_tex)
-    else:
-        gtex = None
-    dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
+    t, modes, n_pixels, hw, texels, n_fv, n_tex, want_fv, want_tex, by_runs = static
     base = P.plane_index(t, dims, n_pixels, hw)
     grads = [dr.gather(t.Float, g, base + dims.planes[k - 1] if k else base) for k in range(4)]
     st = P.PixelState(pairs, P.alpha_stat(t, acc, n_pixels), shift, s0, rgb, sel_rgb, sel_alpha, code)
-    ka, u, wv = pixel_factors(t, st, grads, modes, dims.n_faces_f)
+    hard = modes.rgb_mode == "hard"
+    if hard:  # the winners' rgb gradients are the pixels' own
+        ka = alpha_factor(grads[3], st.acc, modes, dims.n_faces_f)
+        dr.eval(ka, *grads[:3])
+    else:
+        ka, u, wv = pixel_factors(t, st, grads, modes, dims.n_faces_f)
+    alpha_lanes = rgb_lanes = None
     if sel_alpha is not None:
-        _alpha_pairs(t, fv, gfv, subset(pairs, sel_alpha), dr.gather(t.UInt32, code, sel_alpha), ka, modes, c)
+        alpha_lanes = _alpha_pairs(t, fv, subset(pairs, sel_alpha), dr.gather(t.UInt32, code, sel_alpha), ka, modes, c)
+    if sel_rgb is not None and hard:
+        rgb_lanes = _hard_rgb_pairs(t, fv, tex, subset(pairs, sel_rgb), grads[:3], modes, c, texels, want_fv, want_tex)
+    elif sel_rgb is not None:
+        rgb_lanes = _rgb_pairs(t, fv, tex, subset(pairs, sel_rgb), dr.gather(t.UInt32, code, sel_rgb), st, ka, u, wv,
+                               modes, c, texels, want_fv, want_tex)  # fmt: skip
+    total = _sum_by_runs if by_runs else _sum_by_scatter
+    return total(t, pairs.bf, sel_rgb, rgb_lanes, sel_alpha, alpha_lanes, modes, n_fv, n_tex, want_fv, want_tex)
+
+
+class _RgbLanes(NamedTuple):
+    """What each lane (pair) of the RGB pair kernel adds to its face: ``fv`` its 9 corner
+    gradients (None: fv needs none); ``col`` its 9 corner-colour gradients (vertex colours) or
+    its texel's 3 gradients, ``texel`` that texel's flat id (a surface texture); ``col`` None:
+    tex needs none."""
+
+    fv: tuple | None
+    col: tuple | None
+    texel: object
+
+
+def _sum_by_scatter(t, bf, sel_rgb, rgb: _RgbLanes | None, sel_alpha, alpha: tuple | None, modes, n_fv: int,
+                    n_tex: int, want_fv: bool, want_tex: bool):  # fmt: skip
+    """The lanes' gradients scatter-added into the faces (``face_mode``) and the surface texels
+    (on LLVM by :func:`_texel_runs`, else ``SCATTER_MODE``). alpha: the 9 per-lane gradients of
+    the alpha-only lanes ``sel_alpha``. The sums' order follows the threads."""
+    vertex = modes.texture_type == "vertex"
+    texel_runs = want_tex and not vertex and _is_llvm(t)
+    gfv = _nine_target(t, n_fv) if want_fv else None
+    gtex = None
+    if want_tex and not texel_runs:
+        gtex = _nine_target(t, n_tex) if vertex else dr.zeros(t.Float, n_tex)
+    dr.make_opaque(*[x for x in (gfv, gtex) if x is not None])
+    if alpha is not None:
+        _add_nine(t, gfv, dr.gather(t.UInt32, bf, sel_alpha), alpha)
         dr.eval(gfv)
-    if sel_rgb is not None:
-        lanes = _rgb_pairs(t, fv, tex, gfv, gtex, subset(pairs, sel_rgb), dr.gather(t.UInt32, code, sel_rgb), st, ka,
-                           u, wv, modes, c, texels)  # fmt: skip
-        if runs:
-            gtex = _texel_runs(t, pairs.bf, sel_rgb, *lanes, n_fv // 9, n_tex)
-    elif runs:
+    if rgb is not None:
+        face = dr.gather(t.UInt32, bf, sel_rgb)
+        if want_fv and rgb.fv is not None:
+            _add_nine(t, gfv, face, rgb.fv)
+        if texel_runs:
+            gtex = _texel_runs(t, bf, sel_rgb, n_fv // 9, n_tex, rgb.texel, rgb.col)
+        elif want_tex and vertex:
+            _add_nine(t, gtex, face, rgb.col)
+        elif want_tex:
+            for ch in range(3):
+                P.add(gtex, rgb.col[ch], rgb.texel * 3 + ch, True, SCATTER_MODE)
+    elif texel_runs:
         gtex = dr.zeros(t.Float, n_tex)
     if gfv is not None:
         gfv = _nine_result(t, gfv, n_fv)
-    if gtex is not None and modes.texture_type == "vertex":
+    if gtex is not None and vertex:
         gtex = _nine_result(t, gtex, n_tex)
     return tuple(x for x in (gfv, gtex) if x is not None)
+
+
+def _sum_by_runs(t, bf, sel_rgb, rgb: _RgbLanes | None, sel_alpha, alpha: tuple | None, modes, n_fv: int,
+                 n_tex: int, want_fv: bool, want_tex: bool):  # fmt: skip
+    """The lanes' gradients summed per face in lane order: one lane per face loops over its run
+    of RGB lanes (:func:`_runs`), then over its run of alpha-only lanes, adding in registers and
+    into its own texels. Every sum has one fixed order whatever the threads, so two backward
+    passes of one forward give the same bits (no float atomics)."""
+    n_bf = n_fv // 9
+    vertex = modes.texture_type == "vertex"
+    zero = dr.zeros(t.Float, n_bf)
+    dr.make_opaque(zero)
+    sums, packed = [zero] * 18, None  # per face: its 9 corner gradients, then its 9 corner colours'
+    if want_tex and not vertex:
+        packed = _texel_packets(t, n_tex)
+    if rgb is not None:
+        slots = [k for k in range(9) if want_fv and rgb.fv is not None and rgb.fv[k] is not None]
+        values = [rgb.fv[k] for k in slots]
+        if want_tex and vertex:
+            slots += list(range(9, 18))
+            values += list(rgb.col)
+        texel = (rgb.texel, rgb.col) if packed is not None else None
+        if values or texel:
+            runs = _runs(t, bf, sel_rgb, n_bf, values + ([texel[0], *texel[1]] if texel else []))
+            for k, v in zip(slots, _run_sums(t, runs, [sums[k] for k in slots], values, texel, packed)):
+                sums[k] = v
+    if alpha is not None:
+        slots = [k for k in range(9) if alpha[k] is not None]
+        values = [alpha[k] for k in slots]
+        runs = _runs(t, bf, sel_alpha, n_bf, values)
+        for k, v in zip(slots, _run_sums(t, runs, [sums[k] for k in slots], values)):
+            sums[k] = v
+    sums_fv, sums_col = sums[:9], sums[9:]
+    out = []
+    if want_fv:
+        out.append(_interleave(t, sums_fv, n_fv))
+    if want_tex:
+        out.append(_interleave(t, sums_col, n_tex) if vertex else _unpack_texels(t, packed, n_tex))
+    return tuple(out)
 
 
 def _is_llvm(t) -> bool:
     return dr.backend_v(t.Float) == dr.JitBackend.LLVM
 
 
-def _texel_runs(t, bf, sel, texel, gcol, n_bf: int, n_tex: int):
-    """Surface-texel gradients (n_tex,) = (B*F*T*3,) on LLVM from the RGB pair kernel's lanes:
-    lane i (pair sel[i]) adds gcol (3 Floats) to texel ``texel[i]`` (a flat texel id). Pairs are
-    face-major, so each face's lanes are one run; the pair kernel records the runs, then one lane
-    per face adds its run's gradients into its own texels, as packets of 4 (texel k's at 4k ..
-    4k + 2) with ``NoConflicts``: no two lanes, and so no two threads, share a face. (A packet
-    scatter-add is one vector read-modify-write per lane; atomics with ``Local`` loop over a SIMD
-    packet's distinct texels, about one per pair, with a horizontal sum and an atomic each.)"""
-    U, F = t.UInt32, t.Float
+def _runs(t, bf, sel, n_bf: int, lanes):
+    """(start, end), (n_bf,) UInt32 each: face f's lanes are start[f] .. end[f] - 1 (a face
+    without lanes: 0 .. 0). Lane i is pair sel[i] of face bf[sel[i]]: non-decreasing (pairs are
+    face-major and a selection keeps their order). The per-lane arrays ``lanes`` that the runs
+    read are evaluated here, in one kernel with the pair kernel whose scatters are pending
+    (gathers from the evaluated bf and sel only: a gather from an unevaluated array would run
+    the pending scatters in a kernel of their own)."""
+    U = t.UInt32
     i = dr.arange(U, dr.width(sel))
     face = dr.gather(U, bf, sel)
     prev = dr.gather(U, bf, dr.gather(U, sel, dr.maximum(i, 1) - 1))
-    start, end = dr.zeros(U, n_bf), dr.zeros(U, n_bf)  # faces without lanes: the empty run 0 .. 0
+    start, end = dr.zeros(U, n_bf), dr.zeros(U, n_bf)
     dr.make_opaque(start, end)
     dr.scatter(start, i, face, (i == 0) | (prev != face))
-    dr.scatter_reduce(dr.ReduceOp.Max, end, i + 1, face, mode=SCATTER_MODE)
-    dr.eval(start, end, texel, *gcol)  # with the pair kernel (its scatters are pending)
-    packed = dr.zeros(F, n_tex // 3 * 4)
+    dr.scatter_reduce(dr.ReduceOp.Max, end, i + 1, face, mode=SCATTER_MODE)  # integer max: any order, one result
+    dr.eval(start, end, *lanes)
+    return start, end
+
+
+def _run_sums(t, runs, init, values, texel=None, packed=None):
+    """Per face (one lane each), init[j] + the sum of values[j] over its run of lanes
+    (:func:`_runs`), added in lane order. With ``texel`` = (flat texel ids, 3 gradients) per lane,
+    also each lane's 3 gradients added into its texel's packet in ``packed``
+    (:func:`_texel_packets`), in lane order too: no two faces, and so no two threads, share a
+    texel (on LLVM packets with ``NoConflicts``, elsewhere uncontended atomics)."""
+    F, U = t.Float, t.UInt32
+    mode = dr.ReduceMode.NoConflicts if _is_llvm(t) else dr.ReduceMode.Direct
+
+    def body(k, e, *acc):
+        if texel is not None:
+            ids, gcol = texel
+            value = t.Array4(dr.gather(F, gcol[0], k), dr.gather(F, gcol[1], k), dr.gather(F, gcol[2], k), 0.0)
+            dr.scatter_add(packed, value, dr.gather(U, ids, k), mode=mode)
+        return (k + 1, e, *[a + dr.gather(F, x, k) for a, x in zip(acc, values)])
+
+    return list(dr.while_loop((*runs, *init), lambda k, e, *acc: k < e, body)[2:])
+
+
+def _texel_runs(t, bf, sel, n_bf: int, n_tex: int, texel, gcol):
+    """Surface-texel gradients (n_tex,) = (B*F*T*3,) on LLVM from the RGB pair kernel's lanes:
+    lane i (pair ``sel[i]``) adds gcol (3 Floats) to texel ``texel[i]`` (a flat texel id): one
+    lane per face adds its run's gradients into its own texels (:func:`_run_sums`). (A packet
+    scatter-add is one vector read-modify-write per lane; atomics with ``Local`` loop over a SIMD
+    packet's distinct texels, about one per pair, with a horizontal sum and an atomic each.)"""
+    packed = _texel_packets(t, n_tex)
+    _run_sums(t, _runs(t, bf, sel, n_bf, [texel, *gcol]), [], [], (texel, gcol), packed)
+    return _unpack_texels(t, packed, n_tex)
+
+
+def _texel_packets(t, n_tex: int):
+    """Zeros for surface-texel gradients (n_tex,) = (B*F*T*3,) as packets of 4: texel k's at
+    4k .. 4k + 2 (see :func:`_unpack_texels`)."""
+    packed = dr.zeros(t.Float, n_tex // 3 * 4)
     dr.make_opaque(packed)
+    return packed
 
-    def body(k, e):
-        value = t.Array4(dr.gather(F, gcol[0], k), dr.gather(F, gcol[1], k), dr.gather(F, gcol[2], k), 0.0)
-        dr.scatter_add(packed, value, dr.gather(U, texel, k), mode=dr.ReduceMode.NoConflicts)
-        return k + 1, e
 
-    dr.while_loop((start, end), lambda k, e: k < e, body)
+def _unpack_texels(t, packed, n_tex: int):
+    """The (n_tex,) texel gradients from their :func:`_texel_packets`: one compacting kernel."""
+    F = t.Float
     gtex = dr.empty(F, n_tex)  # every entry written below
-    j = dr.arange(U, n_tex // 3)
+    j = dr.arange(t.UInt32, n_tex // 3)
     for ch in range(3):  # disjoint writes: NoConflicts keeps the three in one kernel
         dr.scatter(gtex, dr.gather(F, packed, j * 4 + ch), j * 3 + ch, mode=dr.ReduceMode.NoConflicts)
     return gtex
+
+
+def _interleave(t, cols, n: int):
+    """(n,) with entry 9 f + k = cols[k][f] (9 per-face arrays): one kernel of disjoint writes."""
+    out = dr.empty(t.Float, n)  # every entry written below
+    j = dr.arange(t.UInt32, n // 9)
+    for k in range(9):  # disjoint writes: NoConflicts keeps the nine in one kernel
+        dr.scatter(out, cols[k], j * 9 + k, mode=dr.ReduceMode.NoConflicts)
+    return out
 
 
 def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Dims, n_pixels: int,
@@ -166,7 +313,8 @@ def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Di
     sel_alpha = st.sel_alpha if n_alpha else None
     widths = (dr.width(st.pairs.bf),) + ((n_rgb,) if n_rgb else ()) + ((n_alpha,) if n_alpha else ())
     hw = settings.height * settings.width
-    static = (t, P.modes_of(settings), n_pixels, hw, texels, dr.width(fv), dr.width(tex), want_fv, want_tex)
+    static = (t, P.modes_of(settings), n_pixels, hw, texels, dr.width(fv), dr.width(tex), want_fv, want_tex,
+              face_runs(t))  # fmt: skip
     out = list(run(_backward_phase, static, fv, tex, st.pairs, st.code, sel_rgb, sel_alpha, st.acc, st.shift, st.s0,
                    st.rgb, g, c, dims, widths=widths))  # fmt: skip
     return (out.pop(0) if want_fv else None), (out.pop(0) if want_tex else None)
@@ -175,13 +323,12 @@ def pair_backward(t, fv, tex, st: P.PixelState, g, settings, c: Consts, dims: Di
 def _alpha_backward_phase(static, fv, pairs: PairArrays, code, sel, acc, g, c: Consts, dims: Dims):
     """The alpha-only backward as a frozen phase: (grad of fv,) from g, the flat (B, 1, H, W)
     alpha gradient, over the kept pairs ``sel``: coverage terms only (``_alpha_pairs``)."""
-    t, modes, n_pixels, n_fv = static
-    gfv = _nine_target(t, n_fv)
-    dr.make_opaque(gfv)
+    t, modes, n_pixels, n_fv, by_runs = static
     ka = alpha_factor(g, P.alpha_stat(t, acc, n_pixels), modes, dims.n_faces_f)
     dr.eval(ka)
-    _alpha_pairs(t, fv, gfv, subset(pairs, sel), dr.gather(t.UInt32, code, sel), ka, modes, c)
-    return (_nine_result(t, gfv, n_fv),)
+    lanes = _alpha_pairs(t, fv, subset(pairs, sel), dr.gather(t.UInt32, code, sel), ka, modes, c)
+    total = _sum_by_runs if by_runs else _sum_by_scatter
+    return total(t, pairs.bf, None, None, sel, lanes, modes, n_fv, 0, True, False)
 
 
 def alpha_backward(t, fv, st: P.AlphaState, g, settings, c: Consts, dims: Dims, n_pixels: int):
@@ -190,7 +337,7 @@ def alpha_backward(t, fv, st: P.AlphaState, g, settings, c: Consts, dims: Dims, 
     if st.pairs is None or dr.width(st.sel) == 0:
         return dr.zeros(t.Float, dr.width(fv))
     widths = (dr.width(st.pairs.bf), dr.width(st.sel))
-    static = (t, P.modes_of(settings), n_pixels, dr.width(fv))
+    static = (t, P.modes_of(settings), n_pixels, dr.width(fv), face_runs(t))
     (gfv,) = run(_alpha_backward_phase, static, fv, st.pairs, st.code, st.sel, st.acc, g, c, dims, widths=widths)
     return gfv
 
@@ -231,11 +378,8 @@ def _nine_result(t, target, n: int):
     """The (n,) gradient accumulated in a :func:`_nine_target` (on LLVM one compacting kernel)."""
     if face_mode(t) != dr.ReduceMode.Expand:
         return target
-    out = dr.empty(t.Float, n)  # every entry written below
     j = dr.arange(t.UInt32, n // 9)
-    for k in range(9):  # disjoint writes: NoConflicts keeps the nine in one kernel
-        dr.scatter(out, dr.gather(t.Float, target, j * FACE_STRIDE + k), j * 9 + k, mode=dr.ReduceMode.NoConflicts)
-    return out
+    return _interleave(t, [dr.gather(t.Float, target, j * FACE_STRIDE + k) for k in range(9)], n)
 
 
 def _corners(t, fv, base):
@@ -260,9 +404,9 @@ def _coverage(t, xs, ys, code, px, py):
     return d2, d2_bwd
 
 
-def _alpha_pairs(t, fv, gfv, p: PairArrays, code, ka, settings, c):
+def _alpha_pairs(t, fv, p: PairArrays, code, ka, settings, c):
     """Pairs kept for alpha only (``code``: their pair codes): g_a = ka softplus'(a) (prod) |
-    ka D (1 - D) (sum) through a = +-d2/sigma."""
+    ka D (1 - D) (sum) through a = +-d2/sigma -> each lane's 9 corner gradients (None: 0)."""
     base = p.bf * 9
     (x0, y0, _), (x1, y1, _), (x2, y2, _) = _corners(t, fv, base)
     d2, d2_bwd = _coverage(t, (x0, x1, x2), (y0, y1, y2), code, p.px, p.py)
@@ -271,85 +415,45 @@ def _alpha_pairs(t, fv, gfv, p: PairArrays, code, ka, settings, c):
     dd = 1.0 / (1.0 + dr.exp(-a))
     g_a = dr.gather(t.Float, ka, p.pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd * (1.0 - dd))
     gx0, gy0, gx1, gy1, gx2, gy2 = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
-    _add_nine(t, gfv, p.bf, (gx0, gy0, None, gx1, gy1, None, gx2, gy2, None))
+    return gx0, gy0, None, gx1, gy1, None, gx2, gy2, None
 
 
-def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, code, st, ka, u, wv, settings, c, texels):
-    """Pairs that reach RGB (``code``: their pair codes): alpha and the softmax through
-    coverage, depth and colour, scattered into gfv and gtex where not None. Returns None for
-    vertex colours, else each lane's (texel id, 3 texel gradients) for :func:`_texel_runs`."""
-    F = t.Float
-    bf, pixel, px, py = p.bf, p.pixel, p.px, p.py
-    base = bf * 9
-    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = _corners(t, fv, base)
-    area, area_c, (w0, w1, w2) = T.barycentrics(x0, y0, x1, y1, x2, y2, px, py)
-    d2, d2_bwd = _coverage(t, (x0, x1, x2), (y0, y1, y2), code, px, py)
-    inside = P.code_inside(code)
-    inv_area = 1.0 / area_c
-    a = dr.select(inside, d2, -d2) / c.sigma
-    wc0, wc1, wc2 = dr.clip(w0, 0.0, 1.0), dr.clip(w1, 0.0, 1.0), dr.clip(w2, 0.0, 1.0)
-    wsum_raw = wc0 + wc1 + wc2
+class _Bary(NamedTuple):
+    """A pair's normalised barycentrics w' = clip(w, 0, 1) / max(sum, WSUM_EPS), w = cross /
+    area_c (``terms.barycentrics``), with what their backward needs."""
+
+    area: object  # twice the signed area, unclamped
+    inv_area: object  # 1 / area_c
+    w: tuple  # the raw barycentrics
+    wsum_raw: object
+    inv_s: object  # 1 / max(sum of the clipped w, WSUM_EPS)
+    wn: tuple  # w'
+
+
+def _bary(xs, ys, px, py) -> _Bary:
+    (x0, x1, x2), (y0, y1, y2) = xs, ys
+    area, area_c, w = T.barycentrics(x0, y0, x1, y1, x2, y2, px, py)
+    wc = [dr.clip(w[k], 0.0, 1.0) for k in range(3)]
+    wsum_raw = wc[0] + wc[1] + wc[2]
     wsum = dr.maximum(wsum_raw, WSUM_EPS)
-    inv_s = 1.0 / wsum
-    wn = (wc0 / wsum, wc1 / wsum, wc2 / wsum)
-    zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
-    inv = wn[0] / z0 + wn[1] / z1 + wn[2] / z2
-    zp = 1.0 / dr.maximum(inv, ZINV_EPS)
-    dd = 1.0 / (1.0 + dr.exp(-a))
-    dd1 = dd * (1.0 - dd)
+    return _Bary(area, 1.0 / area_c, w, wsum_raw, 1.0 / wsum, (wc[0] / wsum, wc[1] / wsum, wc[2] / wsum))
 
-    # alpha
-    g_a = dr.gather(F, ka, pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd1)
-    # softmax RGB
-    zt = (c.far - zp) / c.depth_range
-    ex = dr.exp((zt - dr.gather(F, st.shift, pixel)) / c.gamma)
-    e = dd * ex
-    if settings.texture_type == "vertex":
-        cols = [[dr.gather(F, tex, base + (3 * k + ch)) for ch in range(3)] for k in range(3)]
-        col = [wn[0] * cols[0][ch] + wn[1] * cols[1][ch] + wn[2] * cols[2][ch] for ch in range(3)]
-    else:
-        texel = T.texel_of(t, bf, wn, texels, c)
-        tbase = texel * 3
-        col = [dr.gather(F, tex, tbase + ch) for ch in range(3)]
-    uu = [dr.gather(F, u[ch], pixel) for ch in range(3)]
-    big_g = uu[0] * col[0] + uu[1] * col[1] + uu[2] * col[2] - dr.gather(F, wv, pixel)
-    g_a = g_a + big_g * ex * dd1
-    g_zp = -big_g * e / (c.gamma * c.depth_range)
-    gcol = [uu[ch] * e for ch in range(3)]
 
-    lanes = None if settings.texture_type == "vertex" else (texel, gcol)
-    if gtex is not None:
-        if settings.texture_type == "vertex":
-            _add_nine(t, gtex, bf, [gcol[ch] * wn[k] for k in range(3) for ch in range(3)])
-        else:
-            for ch in range(3):
-                P.add(gtex, gcol[ch], tbase + ch, True, SCATTER_MODE)
-    if gfv is None:
-        return lanes
-
-    # coverage: a = +-d2 / sigma
-    gx0, gy0, gx1, gy1, gx2, gy2 = d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma)
-    # depth: zp = 1 / max(sum wn_k / z_k, ZINV_EPS), no gradient through the floor
-    g_inv = dr.select(inv >= ZINV_EPS, -g_zp * zp * zp, 0.0)
-    g_wn = [g_inv * zi[k] for k in range(3)]
-    gz = [-g_inv * wn[k] * zi[k] * zi[k] for k in range(3)]
-    if settings.texture_type == "vertex":
-        for k in range(3):
-            g_wn[k] += gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2]
-    # w' = clip(w) / max(sum, eps); clip passes on [0, 1]; w = cross / area_c
-    corr = dr.select(wsum_raw >= WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
-    ws = (w0, w1, w2)
-    g_w = [dr.select((ws[k] >= 0.0) & (ws[k] <= 1.0), g_wn[k] * inv_s - corr, 0.0) for k in range(3)]
+def _bary_backward(b: _Bary, g_wn, xs, ys, px, py):
+    """dLoss/d(x0, y0, x1, y1, x2, y2) from dLoss/dw' = g_wn (3) through w' = clip(w) / max(sum,
+    eps) (clip passes on [0, 1], no gradient through the floor) and w = cross / area_c (no
+    gradient through the area's clamp)."""
+    (x0, x1, x2), (y0, y1, y2) = xs, ys
+    wn, w, inv_s, inv_area = b.wn, b.w, b.inv_s, b.inv_area
+    corr = dr.select(b.wsum_raw >= WSUM_EPS, (g_wn[0] * wn[0] + g_wn[1] * wn[1] + g_wn[2] * wn[2]) * inv_s, 0.0)
+    g_w = [dr.select((w[k] >= 0.0) & (w[k] <= 1.0), g_wn[k] * inv_s - corr, 0.0) for k in range(3)]
     gc = [g_w[k] * inv_area for k in range(3)]
-    g_area = dr.select((area >= AREA_EPS) | (area <= -AREA_EPS),
-                       -(g_w[0] * w0 + g_w[1] * w1 + g_w[2] * w2) * inv_area, 0.0)  # fmt: skip
+    g_area = dr.select((b.area >= AREA_EPS) | (b.area <= -AREA_EPS),
+                       -(g_w[0] * w[0] + g_w[1] * w[1] + g_w[2] * w[2]) * inv_area, 0.0)  # fmt: skip
     # area = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)
-    gx0 += g_area * (y1 - y2)
-    gy0 += g_area * (x2 - x1)
-    gx1 += g_area * (y2 - y0)
-    gy1 += g_area * (x0 - x2)
-    gx2 += g_area * (y0 - y1)
-    gy2 += g_area * (x1 - x0)
+    gx0, gy0 = g_area * (y1 - y2), g_area * (x2 - x1)
+    gx1, gy1 = g_area * (y2 - y0), g_area * (x0 - x2)
+    gx2, gy2 = g_area * (y0 - y1), g_area * (x1 - x0)
     # cross_0 = (x1-p)(y2-q) - (x2-p)(y1-q)
     gx1 += gc[0] * (y2 - py)
     gy2 += gc[0] * (x1 - px)
@@ -365,5 +469,102 @@ def _rgb_pairs(t, fv, tex, gfv, gtex, p: PairArrays, code, st, ka, u, wv, settin
     gy1 += gc[2] * (x0 - px)
     gx1 -= gc[2] * (y0 - py)
     gy0 -= gc[2] * (x1 - px)
-    _add_nine(t, gfv, bf, (gx0, gy0, gz[0], gx1, gy1, gz[1], gx2, gy2, gz[2]))
-    return lanes
+    return gx0, gy0, gx1, gy1, gx2, gy2
+
+
+def _corner_colours(t, tex, base):
+    """cols[k][ch]: corner k's colour channel ch of each lane's face (vertex colours)."""
+    return [[dr.gather(t.Float, tex, base + (3 * k + ch)) for ch in range(3)] for k in range(3)]
+
+
+def _colour_lanes(t, tex, bf, base, wn, settings, c, texels):
+    """Each lane's colour (3) at w' = wn -> (col, cols, texel): vertex colours: cols[k][ch] the
+    face's corner colours, texel None; a surface texture: cols None, texel the flat id of the
+    texel w' falls in (``terms.texel_of``, the forward's choice)."""
+    if settings.texture_type == "vertex":
+        cols = _corner_colours(t, tex, base)
+        col = [wn[0] * cols[0][ch] + wn[1] * cols[1][ch] + wn[2] * cols[2][ch] for ch in range(3)]
+        texel = None
+    else:
+        cols = None
+        texel = T.texel_of(t, bf, wn, texels, c)
+        col = [dr.gather(t.Float, tex, texel * 3 + ch) for ch in range(3)]
+    return col, cols, texel
+
+
+def _rgb_pairs(t, fv, tex, p: PairArrays, code, st, ka, u, wv, settings, c, texels, want_fv: bool, want_tex: bool):
+    """Pairs that reach RGB in softmax mode (``code``: their pair codes): alpha and the softmax
+    through coverage, depth and colour -> each lane's gradients (:class:`_RgbLanes`), those of fv
+    and tex where asked for."""
+    F = t.Float
+    bf, pixel, px, py = p.bf, p.pixel, p.px, p.py
+    base = bf * 9
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = _corners(t, fv, base)
+    xs, ys = (x0, x1, x2), (y0, y1, y2)
+    b = _bary(xs, ys, px, py)
+    wn = b.wn
+    d2, d2_bwd = _coverage(t, xs, ys, code, px, py)
+    inside = P.code_inside(code)
+    a = dr.select(inside, d2, -d2) / c.sigma
+    zi = (1.0 / z0, 1.0 / z1, 1.0 / z2)
+    inv = wn[0] / z0 + wn[1] / z1 + wn[2] / z2
+    zp = 1.0 / dr.maximum(inv, ZINV_EPS)
+    dd = 1.0 / (1.0 + dr.exp(-a))
+    dd1 = dd * (1.0 - dd)
+
+    # alpha
+    g_a = dr.gather(F, ka, pixel) * (T.softplus_slope(a, dd) if settings.alpha_mode == "prod" else dd1)
+    # softmax RGB
+    zt = (c.far - zp) / c.depth_range
+    ex = dr.exp((zt - dr.gather(F, st.shift, pixel)) / c.gamma)
+    e = dd * ex
+    col, cols, texel = _colour_lanes(t, tex, bf, base, wn, settings, c, texels)
+    uu = [dr.gather(F, u[ch], pixel) for ch in range(3)]
+    big_g = uu[0] * col[0] + uu[1] * col[1] + uu[2] * col[2] - dr.gather(F, wv, pixel)
+    g_a = g_a + big_g * ex * dd1
+    g_zp = -big_g * e / (c.gamma * c.depth_range)
+    gcol = [uu[ch] * e for ch in range(3)]
+    g_col = _colour_gradients(gcol, wn, cols) if want_tex else None
+    if not want_fv:
+        return _RgbLanes(None, g_col, texel)
+
+    # coverage: a = +-d2 / sigma
+    g = list(d2_bwd(dr.select(inside, g_a, -g_a) / c.sigma))
+    # depth: zp = 1 / max(sum wn_k / z_k, ZINV_EPS), no gradient through the floor
+    g_inv = dr.select(inv >= ZINV_EPS, -g_zp * zp * zp, 0.0)
+    g_wn = [g_inv * zi[k] for k in range(3)]
+    gz = [-g_inv * wn[k] * zi[k] * zi[k] for k in range(3)]
+    if cols is not None:
+        for k in range(3):
+            g_wn[k] += gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2]
+    g = [x + y for x, y in zip(g, _bary_backward(b, g_wn, xs, ys, px, py))]
+    return _RgbLanes((g[0], g[1], gz[0], g[2], g[3], gz[1], g[4], g[5], gz[2]), g_col, texel)
+
+
+def _hard_rgb_pairs(t, fv, tex, p: PairArrays, grads, settings, c, texels, want_fv: bool, want_tex: bool):
+    """The hard-RGB winners (one pair per covered pixel): rgb = the winner's colour, so
+    dLoss/dcol = the pixel's rgb gradient ``grads`` (3 per-pixel arrays) -> each lane's
+    gradients (:class:`_RgbLanes`): the texel's or the corner colours', and for vertex colours
+    the corners' x, y through w' (the winner and the texel are discrete choices: no other
+    gradient). ``fv`` None where there is none."""
+    bf, pixel, px, py = p.bf, p.pixel, p.px, p.py
+    base = bf * 9
+    (x0, y0, _), (x1, y1, _), (x2, y2, _) = _corners(t, fv, base)
+    xs, ys = (x0, x1, x2), (y0, y1, y2)
+    b = _bary(xs, ys, px, py)
+    _, cols, texel = _colour_lanes(t, tex, bf, base, b.wn, settings, c, texels)
+    gcol = [dr.gather(t.Float, grads[ch], pixel) for ch in range(3)]
+    g_col = _colour_gradients(gcol, b.wn, cols) if want_tex else None
+    if not want_fv or cols is None:
+        return _RgbLanes(None, g_col, texel)
+    g_wn = [gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2] for k in range(3)]
+    g = _bary_backward(b, g_wn, xs, ys, px, py)
+    return _RgbLanes((g[0], g[1], None, g[2], g[3], None, g[4], g[5], None), g_col, texel)
+
+
+def _colour_gradients(gcol, wn, cols):
+    """A lane's colour gradients from dLoss/dcol = gcol (3): the 9 corner colours' w'_k gcol_ch
+    (vertex colours, ``cols`` not None) or the texel's 3 (gcol itself)."""
+    if cols is None:
+        return tuple(gcol)
+    return tuple(gcol[ch] * wn[k] for k in range(3) for ch in range(3))

@@ -223,7 +223,7 @@ def rasterize(t: Types, fv, tex, pairs: PairArrays, settings, c: Consts, n_pixel
         shift, code, kept = _softmax_shift(t, terms, d, pairs, c, settings, n_pixels, texels, keep_terms)
         eval_with_pairs(pairs, acc, shift, code, *kept)
     else:
-        zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=acc)
+        zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=(acc,))
     alpha = _alpha_of(t, alpha_stat(t, acc, n_pixels), settings, opaque(t.Float, float(n_faces)))
 
     # Pass 2: RGB (step 8) ------------------------------------------------------------------------
@@ -278,8 +278,9 @@ def pack(t: Types, outs, dims: Dims, n_pixels: int, hw: int):
     return packed
 
 
-# The common modes without AD (``backward.supported``: euclidean, prod / sum alpha, softmax) ----
-# The same passes as :func:`rasterize` (with ``keep_terms``), as frozen phases (``freeze.run``).
+# The common modes without AD (``backward.supported``: euclidean, prod / sum alpha, softmax or
+# hard RGB). The same passes as :func:`rasterize` (softmax: with ``keep_terms``), as frozen
+# phases (``freeze.run``).
 
 
 class Modes(NamedTuple):
@@ -302,7 +303,9 @@ def modes_of(settings) -> Modes:
 
 @dataclass
 class PixelState:
-    """What a forward pass of the common modes leaves for the hand-written backward."""
+    """What a forward pass of the common modes leaves for the hand-written backward. With hard
+    RGB, ``sel_rgb`` holds the winners (one pair per covered pixel), ``sel_alpha`` every kept
+    pair (alpha sums over all of them) and there is no softmax state (None, ())."""
 
     pairs: PairArrays
     acc: object  # pass 1's target: -sum softplus(a) (prod) or sum D (sum), see alpha_stat
@@ -344,25 +347,58 @@ def _pass2_phase(static, tex, pairs: PairArrays, kept, sel, acc, shift, c: Const
     return out
 
 
+def _hard_phase(static, fv, tex, cand: Candidates, c: Consts, dims: Dims):
+    """Hard RGB: the pairs, pass 1 (the alpha statistic, each pair's code, the z-buffer depth),
+    the winner's face, then the winner's colour and the packed (B, 4, H, W) image; with
+    ``want_state`` also the masks of the kept pairs and of the winners (one per covered pixel)."""
+    t, modes, small, n_pixels, hw, texels, want_state = static
+    pairs = pairs_of(t, cand, c, dims, small)
+    terms = pair_terms(t, gather_face(t, fv, pairs.bf), pairs.px, pairs.py, c, modes)
+    acc = _alpha_target(t, n_pixels)
+    _alpha_sum(t, acc, terms, coverage(t, terms, modes), pairs.pixel, modes)
+    code = pair_code(t, terms, False)
+    zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=(acc, code))
+    win = _is_winner(t, terms, pairs, zmin, fmin)
+    col = face_colour(t, tex, pairs.bf, terms.wn, modes, texels, c)
+    planes = _targets(t, n_pixels, 3)
+    for ch in range(3):  # one winner per pixel: plain writes
+        dr.scatter(planes[ch], col[ch], pairs.pixel, win)
+    masks = (code_class(code) == ALPHA, win) if want_state else ()
+    dr.eval(*planes, *masks)
+    rgb = tuple(dr.select(has, crop(t, planes[ch], n_pixels), c.bg[ch]) for ch in range(3))
+    alpha = _alpha_of(t, alpha_stat(t, acc, n_pixels), modes, dims.n_faces_f)
+    packed = pack(t, rgb + (alpha,), dims, n_pixels, hw)
+    dr.eval(packed)
+    return (packed, pairs, acc, code, *masks) if want_state else (packed,)
+
+
 def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, texels: int,
             want_state: bool):  # fmt: skip
     """The common modes without AD: (packed (B, 4, H, W) rgba, :class:`PixelState` or None).
-    fv, tex: flat arrays without gradients. Four frozen phases (boxes, row spans, pass 1,
-    pass 2) between the two readbacks of find_pairs and the two compresses."""
+    fv, tex: flat arrays without gradients. Softmax: four frozen phases (boxes, row spans,
+    pass 1, pass 2) between the two readbacks of find_pairs and the two compresses; hard RGB:
+    three (boxes, row spans, :func:`_hard_phase`)."""
     cand = find_pairs(t, fv, c, n_bf, cull=settings.dist_mode == "euclidean")
+    hw = settings.height * settings.width
     if cand is None:
-        hw = settings.height * settings.width
         packed = pack(t, background(t, settings, n_pixels), dims, n_pixels, hw)
         return packed, (PixelState(None, None, None, None, (), None, None, None) if want_state else None)
     modes = modes_of(settings)
     n_kept = dr.width(cand.span)
     widths = (dr.width(cand.spans.cnt), n_kept)
+    if settings.rgb_mode == "hard":
+        out = run(_hard_phase, (t, modes, n_bf < 2**24, n_pixels, hw, texels, want_state), fv, tex, cand, c, dims,
+                  widths=widths)  # fmt: skip
+        if not want_state:
+            return out[0], None
+        packed, pairs, acc, code, kept, win = out
+        return packed, PixelState(pairs, acc, None, None, (), dr.compress(win), dr.compress(kept), code)
     pairs, acc, shift, kept, code, masks = run(_pass1_phase, (t, modes, n_bf < 2**24, n_pixels, texels, want_state),
                                          fv, tex, cand, c, dims, widths=widths)  # fmt: skip
     sel_rgb = dr.compress(masks[0])
     sel_alpha = dr.compress(masks[1]) if want_state else None
     n_sel = dr.width(sel_rgb)
-    out = run(_pass2_phase, (t, modes, n_pixels, settings.height * settings.width, want_state), tex, pairs, kept, sel_rgb if n_sel else None,
+    out = run(_pass2_phase, (t, modes, n_pixels, hw, want_state), tex, pairs, kept, sel_rgb if n_sel else None,
               acc, shift, c, dims, widths=(n_kept, n_sel) if n_sel else (n_kept,))  # fmt: skip
     if not want_state:
         return out[0], None
@@ -433,15 +469,15 @@ def forward_alpha(t: Types, fv, settings, c: Consts, dims: Dims, n_bf: int, n_pi
     return image, AlphaState(pairs, acc, dr.compress(mask), code)
 
 
-def zbuffer(t: Types, terms: Terms, pairs: PairArrays, n_pixels: int, extra=None):
+def zbuffer(t: Types, terms: Terms, pairs: PairArrays, n_pixels: int, extra=()):
     """Per pixel: depth of the hard winner (inf where none), its flat face id b*F+f (0xFFFFFFFF
-    where none), and whether there is one. ``extra``: a pending target evaluated with pass 1."""
+    where none), and whether there is one. ``extra``: pending arrays evaluated with pass 1."""
     cand = terms.rgb_ok & terms.inside01
     zd = dr.detach(terms.zp)
     (zmin,) = _targets(t, n_pixels, 1, float("inf"))
     (fmin,) = _targets(t, n_pixels, 1, 0xFFFFFFFF, t.UInt32)
     dr.scatter_reduce(dr.ReduceOp.Min, zmin, zd, pairs.pixel, cand, mode=PIXEL_MODE)
-    eval_with_pairs(pairs, zmin, *([extra] if extra is not None else []))
+    eval_with_pairs(pairs, zmin, *extra)
     at_min = cand & (zd == dr.gather(t.Float, zmin, pairs.pixel))
     dr.scatter_reduce(dr.ReduceOp.Min, fmin, pairs.bf, pairs.pixel, at_min, mode=PIXEL_MODE)
     dr.eval(fmin)

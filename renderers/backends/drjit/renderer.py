@@ -2,9 +2,9 @@
 
 Tensors cross the boundary through DLPack without copies (CPU tensors to ``drjit.llvm.ad``
 arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). For the common modes
-(``backward.supported``: euclidean distance, prod/sum alpha, softmax RGB, either texture type)
-the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and the backward
-pass is the hand-written pair kernels of ``backward.py``. For the other modes the forward pass
+(``backward.supported``: euclidean distance, prod/sum alpha, softmax or hard RGB, either
+texture type) the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and
+the backward pass is the hand-written pair kernels of ``backward.py``. For the other modes the forward pass
 records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward
 pass sets the output gradients on it and traverses it once (a second backward through the same
 graph re-runs the forward first). Without an AD graph the output crosses as one (B, 4, H, W)
@@ -348,9 +348,18 @@ class DrJitRenderer:
     supports_float64 = True
     # the gradient comes from Dr.Jit (hand-written or its AD), outside torch's graph
     supports_double_backward = False
-    # sums into faces and pixels use atomics (CUDA, and the LLVM backend's threads): the order,
-    # and so the last bits of a sum, can vary run to run
+    # the forward's per-pixel sums use atomics (CUDA) or per-thread copies (the LLVM backend's
+    # threads), and so does the LLVM backward: the order, and so the last bits of a sum, can
+    # vary run to run (the CUDA backward's order is fixed: see reentrant)
     deterministic = ()
+
+    def reentrant(self, settings: RasterSettings) -> tuple[str, ...]:
+        """The devices on which the hand-written backward sums per face in a fixed order
+        (``backward.face_runs``: CUDA), in the modes it covers: there, backward passes of one
+        forward call repeat their gradients bit for bit (the forward's per-pixel sums still
+        vary run to run, so the backend is not ``deterministic``)."""
+        hand = HB.supported_alpha(settings) if settings.alpha_only else HB.supported(settings)
+        return tuple(d for d in self.devices if hand and HB.runs_on(d))
 
     def __init__(self, llvm_version=None, devices=("cpu", "cuda")):
         self.llvm_version = llvm_version
