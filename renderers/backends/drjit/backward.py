@@ -202,6 +202,7 @@ def _sum_by_runs(t, bf, sel_rgb, rgb: _RgbLanes | None, sel_alpha, alpha: tuple 
             runs = _runs(t, bf, sel_rgb, n_bf, values + ([texel[0], *texel[1]] if texel else []))
             for k, v in zip(slots, _run_sums(t, runs, [sums[k] for k in slots], values, texel, packed)):
                 sums[k] = v
+            dr.eval(*[sums[k] for k in slots])  # the loop's sums with its texel scatters: one kernel
     if alpha is not None:
         slots = [k for k in range(9) if alpha[k] is not None]
         values = [alpha[k] for k in slots]
