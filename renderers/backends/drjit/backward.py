@@ -133,10 +133,10 @@ def _backward_phase(static, fv, tex, pairs: PairArrays, code, sel_rgb, sel_alpha
 
 
 class _RgbLanes(NamedTuple):
-    """What each lane (pair) of the RGB pair kernel adds to its face: ``fv`` its 9 corner
-    gradients (None: fv needs none); ``col`` its 9 corner-colour gradients (vertex colours) or
-    its texel's 3 gradients, ``texel`` that texel's flat id (a surface texture); ``col`` None:
-    tex needs none."""
+    """What each lane (pair) of an RGB pair kernel adds to its face: ``fv`` its 9 corner
+    gradients (an entry None: 0), or None where fv needs none or the mode gives none (hard RGB
+    with a surface texture); ``col`` its 9 corner-colour gradients (vertex colours) or its texel's 3
+    gradients, ``texel`` that texel's flat id (a surface texture); ``col`` None: tex needs none."""
 
     fv: tuple | None
     col: tuple | None
