@@ -45,6 +45,7 @@ they are summed into the face arrays in one of two ways (:func:`face_runs`):
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import drjit as dr
@@ -56,10 +57,19 @@ from .arrays import SCATTER_MODE, Consts, Dims, face_mode, padded
 from .freeze import run
 from .pairs import PairArrays, subset
 
+
+def _face_runs_setting():
+    value = os.environ.get("VMR_DRJIT_FACE_RUNS", "")
+    if value not in ("", "0", "1"):
+        raise ValueError(f"VMR_DRJIT_FACE_RUNS={value!r}: expected 1 (fixed-order sums), 0 (scatter-adds) or unset")
+    return None if value == "" else value == "1"
+
+
 # How the backward sums each face's lanes: None by Dr.Jit backend (CUDA: :func:`_sum_by_runs`,
 # in a fixed order; LLVM: :func:`_sum_by_scatter`, per-thread copies), True / False force
-# either (the tests run the CUDA layout on LLVM). Part of the frozen phases' keys.
-FACE_RUNS = None
+# either (``VMR_DRJIT_FACE_RUNS=1`` / ``0``; the tests run the CUDA layout on LLVM). Part of
+# the frozen phases' keys.
+FACE_RUNS = _face_runs_setting()
 
 
 def face_runs(t) -> bool:
