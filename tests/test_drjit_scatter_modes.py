@@ -42,6 +42,7 @@ def _force(monkeypatch, branch):
     from renderers.backends.drjit import arrays, backward, freeze
 
     assert arrays.face_mode(arrays.types_for("cpu", False)) == dr.ReduceMode.Expand, "LLVM branch changed"
+    monkeypatch.setattr(backward, "FACE_RUNS", None)  # whatever VMR_DRJIT_FACE_RUNS says
     assert not backward.face_runs(arrays.types_for("cpu", False)), "LLVM default changed"
     monkeypatch.setattr(freeze, "FREEZE", False)  # trace every call: a replayed recording would keep the branch
     not_llvm, runs = BRANCHES[branch]
@@ -63,6 +64,7 @@ def test_cuda_branches_match_llvm_branch(mode, dtype, branch, monkeypatch):
     from renderers.backends.drjit import backward, freeze
 
     monkeypatch.setattr(freeze, "FREEZE", False)
+    monkeypatch.setattr(backward, "FACE_RUNS", False)  # the reference: LLVM's scatter-adds
     out_ref, ga_ref, gt_ref = _grads(mode, dtype)
     calls = _force(monkeypatch, branch)
     out, ga, gt = _grads(mode, dtype)
