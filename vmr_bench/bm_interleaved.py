@@ -16,6 +16,7 @@ ratios on a shared machine).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import importlib.util
 import io
@@ -82,6 +83,8 @@ def main(argv=None) -> int:
     p.add_argument("--variants", required=True, help="comma list: backend names or NAME@REV (the first is the base)")
     p.add_argument("--repeats", type=int, default=11, help="interleaved rounds per case (default 11)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads of torch, warp and Dr.Jit")
+    p.add_argument("--rgb-mode", choices=("softmax", "hard"), default=None,
+                   help="the cases' rgb_mode instead of their own (softmax)")  # fmt: skip
     a = p.parse_args(argv)
     apply_run_options(p, a)
     specs = {s.name: s for s in C.standard_specs()}
@@ -103,6 +106,8 @@ def main(argv=None) -> int:
         print("|---|---|---:|---:|---:|---:|---|")
         for name in a.cases.split(","):
             case = C.build(specs[name])
+            if a.rgb_mode is not None:
+                case = dataclasses.replace(case, settings=case.settings.replace(rgb_mode=a.rgb_mode))
             fv, tex = case.leaves()
             outs, times = {}, {v: [] for v in variants}
             for v in variants:  # first calls (compilation, caches) and one warm-up, untimed
