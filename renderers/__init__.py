@@ -23,7 +23,7 @@ from . import cameras, sampling, shading, textures
 from .api import rasterize, zbuffer
 from .cameras import Camera, PerspectiveCamera, WeakPerspectiveCamera, mirror_keypoints, mirror_mesh, project_points
 from .mesh import face_vertices, vertex_colors_to_face_textures
-from .registry import Backend, BackendUnavailableError, Renderer, available, get, known, register
+from .registry import Backend, BackendSettingError, BackendUnavailableError, Renderer, available, get, known, register
 from .render import MeshRenderer
 from .sampling import ndc_to_grid, ndc_to_pixel, pixel_to_ndc, sample_at_ndc
 from .settings import RasterSettings
@@ -32,6 +32,7 @@ __all__ = [
     "RasterSettings",
     "Renderer",
     "Backend",
+    "BackendSettingError",
     "BackendUnavailableError",
     "MeshRenderer",
     "Camera",

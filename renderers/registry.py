@@ -21,6 +21,11 @@ class BackendUnavailableError(RuntimeError):
     """A backend was asked for whose dependency is missing or broken."""
 
 
+class BackendSettingError(ValueError):
+    """A backend's loader found one of its settings (an environment variable) malformed: the
+    backend is unavailable until the setting is fixed, and no install hint applies."""
+
+
 @runtime_checkable
 class Renderer(Protocol):
     """What every backend implements. Inputs reach it already validated (see ``renderers.api``):
@@ -72,6 +77,7 @@ class _Entry:
     install_hint: str
     instance: Renderer | None = None
     error: str | None = None
+    setting_error: bool = False  # the error is a malformed setting: no install hint
 
 
 _REGISTRY: dict[str, _Entry] = {}
@@ -89,7 +95,13 @@ def _load(entry: _Entry) -> Renderer | None:
             entry.instance = entry.loader()
         except Exception as exc:  # the reason is kept and reported, never swallowed
             entry.error = f"{type(exc).__name__}: {exc}"
+            entry.setting_error = isinstance(exc, BackendSettingError)
     return entry.instance
+
+
+def _hint(entry: _Entry, form: str) -> str:
+    """The install hint of an unavailable backend in ``form`` ("{}" for the hint), or ""."""
+    return form.format(entry.install_hint) if entry.install_hint and not entry.setting_error else ""
 
 
 def known() -> tuple[str, ...]:
@@ -105,8 +117,7 @@ def available() -> dict[str, str]:
         if inst is not None:
             out[name] = "available"
         else:
-            hint = f" (install: {entry.install_hint})" if entry.install_hint else ""
-            out[name] = f"unavailable: {entry.error}{hint}"
+            out[name] = f"unavailable: {entry.error}{_hint(entry, ' (install: {})')}"
     return out
 
 
@@ -131,9 +142,9 @@ def _lookup(name, device: str | torch.device | None = None) -> Renderer:
             )
         renderer = _load(entry)
         if renderer is None:
-            hint = f"; install it with: {entry.install_hint}" if entry.install_hint else ""
             raise BackendUnavailableError(
-                f"renderer {name!r} is unavailable ({entry.error}){hint}; available: {_available_names()}"
+                f"renderer {name!r} is unavailable ({entry.error}){_hint(entry, '; install it with: {}')}; "
+                f"available: {_available_names()}"
             )
     if device is not None:
         dev_type = torch.device(device).type

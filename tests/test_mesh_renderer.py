@@ -276,3 +276,28 @@ def test_face_check_cache_survives_pickling_and_new_tensors_are_checked():
     bad[-1, -1] = -1  # a different tensor of the same shape is checked again
     with pytest.raises(IndexError, match="faces"):
         mr.silhouette(v, bad, _weak(1))
+
+
+def test_unavailable_backend_reasons(monkeypatch):
+    """A missing dependency gets the install hint; a malformed setting (``BackendSettingError``)
+    names the setting and no install hint, in ``available()`` and in ``get``'s error."""
+    from renderers import registry
+
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))  # the registrations end with the test
+
+    def missing():
+        raise ImportError("no module named 'fancy'")
+
+    def malformed():
+        raise registry.BackendSettingError("VMR_FANCY=2: expected 0 or 1")
+
+    renderers.register("fancy-missing", missing, install_hint="pip install fancy")
+    renderers.register("fancy-setting", malformed, install_hint="pip install fancy")
+    reasons = renderers.available()
+    assert reasons["fancy-missing"] == "unavailable: ImportError: no module named 'fancy' (install: pip install fancy)"
+    assert reasons["fancy-setting"] == "unavailable: BackendSettingError: VMR_FANCY=2: expected 0 or 1"
+    with pytest.raises(renderers.BackendUnavailableError, match="install it with: pip install fancy"):
+        renderers.get("fancy-missing")
+    with pytest.raises(renderers.BackendUnavailableError, match=r"VMR_FANCY=2: expected 0 or 1\); available") as err:
+        renderers.get("fancy-setting")
+    assert "install" not in str(err.value)

@@ -51,6 +51,7 @@ from typing import NamedTuple
 import drjit as dr
 
 from ...constants import AREA_EPS, WSUM_EPS, ZINV_EPS
+from ...registry import BackendSettingError
 from . import passes as P
 from . import terms as T
 from .arrays import SCATTER_MODE, Consts, Dims, face_mode, padded
@@ -61,7 +62,7 @@ from .pairs import PairArrays, subset
 def _face_runs_setting():
     value = os.environ.get("VMR_DRJIT_FACE_RUNS", "")
     if value not in ("", "0", "1"):
-        raise ValueError(f"VMR_DRJIT_FACE_RUNS={value!r}: expected 1 (fixed-order sums), 0 (scatter-adds) or unset")
+        raise BackendSettingError(f"VMR_DRJIT_FACE_RUNS={value!r}: expected 1 (fixed-order sums), 0 (scatter-adds) or unset")
     return None if value == "" else value == "1"
 
 
