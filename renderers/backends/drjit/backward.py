@@ -13,9 +13,9 @@ S0 and the output rgb). From them and the output gradients, one small per-pixel 
     ka  = dA/dL-ish factor: gA * exp(L) (prod) or gA / F (sum)
     u_c = g_c / S0,   wv = sum_c g_c rgb_c / S0
 
-and then a single pass over the pairs (softmax RGB) recomputes each pair's terms (the same formulas as
-``terms.pair_terms``, which follow ``renderers/backends/torch/terms.py``) and applies the chain
-rule by hand:
+and then a single pass over the pairs (softmax RGB) recomputes each pair's terms (the same
+formulas as ``terms.pair_terms``, which follow ``renderers/backends/torch/terms.py``) and applies
+the chain rule by hand:
 
     e = D exp((z~ - m)/gamma);  drgb_c/de = (col_c - rgb_c)/S0  ->  G = sum_c u_c col_c - wv
     g_D = G exp(.) ;  g_z~ = G e / gamma ;  g_col_c = u_c e
@@ -73,14 +73,15 @@ def _face_runs_setting():
 FACE_RUNS = _face_runs_setting()
 
 
-def face_runs(t) -> bool:
-    """Whether the backward sums per face in lane order (:func:`_sum_by_runs`, deterministic)."""
-    return (not _is_llvm(t)) if FACE_RUNS is None else bool(FACE_RUNS)
-
-
 def runs_on(device_type: str) -> bool:
-    """:func:`face_runs` for a torch device type ("cpu": LLVM, "cuda": CUDA)."""
+    """Whether the backward sums per face in lane order (:func:`_sum_by_runs`, deterministic) on
+    a torch device type ("cpu": LLVM, "cuda": CUDA)."""
     return device_type != "cpu" if FACE_RUNS is None else bool(FACE_RUNS)
+
+
+def face_runs(t) -> bool:
+    """:func:`runs_on` for the Dr.Jit backend of the types ``t``."""
+    return runs_on("cpu" if _is_llvm(t) else "cuda")
 
 
 def supported(settings) -> bool:
@@ -193,8 +194,8 @@ def _sum_by_runs(t, bf, sel_rgb, rgb: _RgbLanes | None, sel_alpha, alpha: tuple 
                  n_tex: int, want_fv: bool, want_tex: bool):  # fmt: skip
     """The lanes' gradients summed per face in lane order: one lane per face loops over its run
     of RGB lanes (:func:`_runs`), then over its run of alpha-only lanes, adding in registers and
-    into its own texels. Every sum has one fixed order whatever the threads, so two backward
-    passes of one forward give the same bits (no float atomics)."""
+    into its own texels (uncontended). Every sum has one fixed order whatever the threads, so two
+    backward passes of one forward give the same bits."""
     n_bf = n_fv // 9
     vertex = modes.texture_type == "vertex"
     zero = dr.zeros(t.Float, n_bf)
@@ -203,23 +204,15 @@ def _sum_by_runs(t, bf, sel_rgb, rgb: _RgbLanes | None, sel_alpha, alpha: tuple 
     if want_tex and not vertex:
         packed = _texel_packets(t, n_tex)
     if rgb is not None:
-        slots = [k for k in range(9) if want_fv and rgb.fv is not None and rgb.fv[k] is not None]
-        values = [rgb.fv[k] for k in slots]
+        lanes = dict(enumerate(rgb.fv)) if want_fv and rgb.fv is not None else {}
         if want_tex and vertex:
-            slots += list(range(9, 18))
-            values += list(rgb.col)
+            lanes.update(enumerate(rgb.col, start=9))
         texel = (rgb.texel, rgb.col) if packed is not None else None
-        if values or texel:
-            runs = _runs(t, bf, sel_rgb, n_bf, values + ([texel[0], *texel[1]] if texel else []))
-            for k, v in zip(slots, _run_sums(t, runs, [sums[k] for k in slots], values, texel, packed)):
-                sums[k] = v
-            dr.eval(*[sums[k] for k in slots])  # the loop's sums with its texel scatters: one kernel
+        if lanes or texel:
+            _add_runs(t, bf, sel_rgb, sums, lanes, texel, packed)
+            dr.eval(*sums)  # the loop's sums with its texel scatters: one kernel
     if alpha is not None:
-        slots = [k for k in range(9) if alpha[k] is not None]
-        values = [alpha[k] for k in slots]
-        runs = _runs(t, bf, sel_alpha, n_bf, values)
-        for k, v in zip(slots, _run_sums(t, runs, [sums[k] for k in slots], values)):
-            sums[k] = v
+        _add_runs(t, bf, sel_alpha, sums, dict(enumerate(alpha)))
     sums_fv, sums_col = sums[:9], sums[9:]
     out = []
     if want_fv:
@@ -250,6 +243,16 @@ def _runs(t, bf, sel, n_bf: int, lanes):
     dr.scatter_reduce(dr.ReduceOp.Max, end, i + 1, face, mode=SCATTER_MODE)  # integer max: any order, one result
     dr.eval(start, end, *lanes)
     return start, end
+
+
+def _add_runs(t, bf, sel, sums, lanes: dict, texel=None, packed=None):
+    """sums[k] += each face's sum of lanes[k] over its run of the lanes ``sel`` (in place; a None
+    lane adds nothing), by :func:`_run_sums` (``texel``, ``packed``: its texel scatters)."""
+    slots = [k for k, v in lanes.items() if v is not None]
+    values = [lanes[k] for k in slots]
+    runs = _runs(t, bf, sel, dr.width(sums[0]), values + ([texel[0], *texel[1]] if texel else []))
+    for k, v in zip(slots, _run_sums(t, runs, [sums[k] for k in slots], values, texel, packed)):
+        sums[k] = v
 
 
 def _run_sums(t, runs, init, values, texel=None, packed=None):
@@ -547,8 +550,7 @@ def _rgb_pairs(t, fv, tex, p: PairArrays, code, st, ka, u, wv, settings, c, texe
     g_wn = [g_inv * zi[k] for k in range(3)]
     gz = [-g_inv * wn[k] * zi[k] * zi[k] for k in range(3)]
     if cols is not None:
-        for k in range(3):
-            g_wn[k] += gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2]
+        g_wn = [x + y for x, y in zip(g_wn, _wn_gradients(gcol, cols))]
     g = [x + y for x, y in zip(g, _bary_backward(b, g_wn, xs, ys, px, py))]
     return _RgbLanes((g[0], g[1], gz[0], g[2], g[3], gz[1], g[4], g[5], gz[2]), g_col, texel)
 
@@ -569,9 +571,13 @@ def _hard_rgb_pairs(t, fv, tex, p: PairArrays, grads, settings, c, texels, want_
     g_col = _colour_gradients(gcol, b.wn, cols) if want_tex else None
     if not want_fv or cols is None:
         return _RgbLanes(None, g_col, texel)
-    g_wn = [gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2] for k in range(3)]
-    g = _bary_backward(b, g_wn, xs, ys, px, py)
+    g = _bary_backward(b, _wn_gradients(gcol, cols), xs, ys, px, py)
     return _RgbLanes((g[0], g[1], None, g[2], g[3], None, g[4], g[5], None), g_col, texel)
+
+
+def _wn_gradients(gcol, cols):
+    """dLoss/dw' (3) through col = sum_k w'_k cols[k] (vertex colours) from dLoss/dcol = gcol."""
+    return [gcol[0] * cols[k][0] + gcol[1] * cols[k][1] + gcol[2] * cols[k][2] for k in range(3)]
 
 
 def _colour_gradients(gcol, wn, cols):
