@@ -252,14 +252,7 @@ def rasterize(t: Types, fv, tex, pairs: PairArrays, settings, c: Consts, n_pixel
             dr.eval(*sums)
         _, rgb = _softmax_rgb(t, sums, shift, c, n_pixels)
     else:
-        col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
-        win = _is_winner(t, terms, pairs, zmin, fmin)
-        sums = _targets(t, n_pixels, 3)
-        for ch in range(3):
-            add(sums[ch], col[ch], pixel, win)
-        dr.eval(*sums)
-        sums = [crop(t, x, n_pixels) for x in sums]
-        rgb = tuple(dr.select(has, sums[ch], c.bg[ch]) for ch in range(3))
+        rgb, _ = _winner_rgb(t, tex, terms, pairs, zmin, fmin, has, settings, texels, c, n_pixels)
     return rgb + (alpha,)
 
 
@@ -358,18 +351,12 @@ def _hard_phase(static, fv, tex, cand: Candidates, c: Consts, dims: Dims):
     _alpha_sum(t, acc, terms, coverage(t, terms, modes), pairs.pixel, modes)
     code = pair_code(t, terms, False)
     zmin, fmin, has = zbuffer(t, terms, pairs, n_pixels, extra=(acc, code))
-    win = _is_winner(t, terms, pairs, zmin, fmin)
-    col = face_colour(t, tex, pairs.bf, terms.wn, modes, texels, c)
-    planes = _targets(t, n_pixels, 3)
-    for ch in range(3):  # one winner per pixel: plain writes
-        dr.scatter(planes[ch], col[ch], pairs.pixel, win)
-    masks = (code_class(code) == ALPHA, win) if want_state else ()
-    dr.eval(*planes, *masks)
-    rgb = tuple(dr.select(has, crop(t, planes[ch], n_pixels), c.bg[ch]) for ch in range(3))
+    kept = (code_class(code) == ALPHA,) if want_state else ()
+    rgb, win = _winner_rgb(t, tex, terms, pairs, zmin, fmin, has, modes, texels, c, n_pixels, kept, want_state)
     alpha = _alpha_of(t, alpha_stat(t, acc, n_pixels), modes, dims.n_faces_f)
     packed = pack(t, rgb + (alpha,), dims, n_pixels, hw)
     dr.eval(packed)
-    return (packed, pairs, acc, code, *masks) if want_state else (packed,)
+    return (packed, pairs, acc, code, *kept, win) if want_state else (packed,)
 
 
 def forward(t: Types, fv, tex, settings, c: Consts, dims: Dims, n_bf: int, n_pixels: int, texels: int,
@@ -484,6 +471,21 @@ def zbuffer(t: Types, terms: Terms, pairs: PairArrays, n_pixels: int, extra=()):
     zmin, fmin = crop(t, zmin, n_pixels), crop(t, fmin, n_pixels)
     has = fmin != 0xFFFFFFFF
     return zmin, fmin, has
+
+
+def _winner_rgb(t: Types, tex, terms: Terms, pairs: PairArrays, zmin, fmin, has, settings, texels: int, c: Consts,
+                n_pixels: int, extra=(), want_win: bool = False):  # fmt: skip
+    """Hard RGB per pixel (n_pixels,) x 3: the winner's colour (:func:`zbuffer`'s zmin, fmin,
+    has), the background where there is none; AD-attached where tex is -> (rgb, the pairs' winner
+    mask). The pending arrays ``extra`` (and, with ``want_win``, the mask) are evaluated with the
+    colours."""
+    col = face_colour(t, tex, pairs.bf, terms.wn, settings, texels, c)
+    win = _is_winner(t, terms, pairs, zmin, fmin)
+    planes = _targets(t, n_pixels, 3)
+    for ch in range(3):  # one winner per pixel: plain writes (no per-thread copies to merge)
+        dr.scatter(planes[ch], col[ch], pairs.pixel, win)
+    dr.eval(*planes, *extra, *((win,) if want_win else ()))
+    return tuple(dr.select(has, crop(t, planes[ch], n_pixels), c.bg[ch]) for ch in range(3)), win
 
 
 def _is_winner(t: Types, terms: Terms, pairs: PairArrays, zmin, fmin):
