@@ -6,11 +6,10 @@
 Framing (the project's one crop rule, :mod:`vmr.data.crop`): with a mask, the padded square around
 the mask's box (without ``--mask`` or ``--box``, an image with a partly transparent alpha channel,
 e.g. a background-removed cutout, is its own mask: crop source "alpha"); with a box (the object's
-tight box, continuous pixel edges x0, y0, x1, y1), the padded square around it; otherwise the
-whole image as one square (side max(H, W), centred, no padding; the part outside the image is
-black, as the rule's "constant" border). The crop is
-resampled to S x S (the model's input size: ``--image-size``, else the model file's
-``meta["image_size"]``, else :data:`DEFAULT_IMAGE_SIZE`).
+tight box, continuous pixel edges x0, y0, x1, y1), the padded square around it; otherwise the whole
+image as one square (side max(H, W), centred, no padding; the part outside the image is black, as
+the rule's "constant" border). The crop is resampled to S x S (the model's input size:
+``--image-size``, else the model file's ``meta["image_size"]``, else :data:`DEFAULT_IMAGE_SIZE`).
 
 Per image (file stem N, made unique when two inputs share one), in ``--out``:
 

@@ -2,14 +2,14 @@
 
 Tensors cross the boundary through DLPack without copies (CPU tensors to ``drjit.llvm.ad``
 arrays, CUDA tensors to ``drjit.cuda.ad`` ones; no host round trip). For the common modes
-(``backward.supported``: euclidean distance, prod/sum alpha, softmax or hard RGB, either
-texture type) the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and
-the backward pass is the hand-written pair kernels of ``backward.py``. For the other modes the forward pass
-records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``; the backward
-pass sets the output gradients on it and traverses it once (a second backward through the same
-graph re-runs the forward first). Without an AD graph the output crosses as one (B, 4, H, W)
-Dr.Jit array. Alpha only (``channels="alpha"``, :class:`_AlphaForward`) takes the same two
-routes with pass 1's alpha sum alone: frozen phases and the alpha-only pair kernel of
+(``backward.supported``: euclidean distance, prod/sum alpha, softmax or hard RGB, either texture
+type) the forward pass records no AD graph: it keeps the pairs and per-pixel sums, and the
+backward pass is the hand-written pair kernels of ``backward.py``. For the other modes the
+forward pass records Dr.Jit's AD graph when torch asks for gradients and keeps it on ``ctx``;
+the backward pass sets the output gradients on it and traverses it once (a second backward
+through the same graph re-runs the forward first). Without an AD graph the output crosses as one
+(B, 4, H, W) Dr.Jit array. Alpha only (``channels="alpha"``, :class:`_AlphaForward`) takes the
+same two routes with pass 1's alpha sum alone: frozen phases and the alpha-only pair kernel of
 ``backward.py`` for euclidean prod / sum alpha, Dr.Jit's AD for the other modes.
 
 Host time: the work between two host round trips is recorded once per configuration with
