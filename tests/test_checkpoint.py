@@ -101,3 +101,31 @@ def test_interrupt_guard_defers_the_first_ctrl_c():
             os.kill(os.getpid(), signal.SIGINT)  # the second one interrupts at once (the handler raises)
         assert guard.forced
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_interrupt_guard_defers_the_first_sigterm():
+    before = signal.getsignal(signal.SIGTERM)
+    with interrupt_guard() as guard:
+        os.kill(os.getpid(), signal.SIGTERM)  # without the guard this would end the test process
+        assert guard.requested and guard.signal == signal.SIGTERM and not guard.forced
+        with pytest.raises(KeyboardInterrupt):
+            guard.check()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+        assert guard.forced
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_interrupt_guard_leaves_an_ignored_sigint_ignored():
+    """A background job (`cmd &`, nohup) starts with SIGINT ignored: the guard keeps it so."""
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupt_guard() as guard:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL  # SIGTERM still deferred
+            os.kill(os.getpid(), signal.SIGINT)
+            guard.check()  # ignored: no request
+            assert not guard.requested
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -161,8 +161,10 @@ def test_interrupt_inside_a_step_keeps_the_last_whole_checkpoint(monkeypatch, tm
     assert info.value.checkpoint is None and not (tmp_path / "b").exists()
 
 
-def test_ctrl_c_in_the_cli(tmp_path):
-    """SIGINT to a running `vmr fit`: exit 130, one line with the checkpoint and the command that resumes."""
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_in_the_cli(tmp_path, signum):
+    """SIGINT (Ctrl-C) or SIGTERM (`kill`, a batch scheduler) to a running `vmr fit`: exit 130, one line
+    with the checkpoint and the command that resumes."""
     out = tmp_path / "run"
     argv = ["fit", *TINY, "--steps", "100000", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "vmr", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -172,7 +174,7 @@ def test_ctrl_c_in_the_cli(tmp_path):
         while not (out / "checkpoint.pt").exists():  # written every 50 steps: the loop is running
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else ""
             time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         proc.kill()

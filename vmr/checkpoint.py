@@ -7,8 +7,9 @@
   :class:`vmr.errors.CheckpointError`, both naming the path.
 - :func:`config_differences` / :func:`check_config`: which settings of a resumed run differ from
   the checkpoint's, with an allow-list of those that may (e.g. the step count, to extend a run).
-- :func:`interrupt_guard`: turns the first Ctrl-C into a request the training loop honours at a
-  step boundary (so the saved state is that of a whole step); a second Ctrl-C interrupts at once.
+- :func:`interrupt_guard`: turns the first Ctrl-C (or SIGTERM, as ``kill`` and batch schedulers
+  send) into a request the training loop honours at a step boundary (so the saved state is that of a
+  whole step); a second one interrupts at once.
 """
 
 from __future__ import annotations
@@ -124,32 +125,37 @@ def check_config(saved: Mapping, current: Mapping, allow: Iterable[str] = (), so
 
 
 class InterruptGuard:
-    """State of :func:`interrupt_guard`: ``requested`` after the first Ctrl-C, ``forced`` after a second."""
+    """State of :func:`interrupt_guard`: ``requested`` after the first Ctrl-C or SIGTERM, ``forced``
+    after a second; ``signal`` the first one's number (``signal.SIGINT`` or ``signal.SIGTERM``)."""
 
     def __init__(self) -> None:
         self.requested = False
         self.forced = False
+        self.signal: int | None = None
 
     def check(self) -> None:
-        """Raise ``KeyboardInterrupt`` if a Ctrl-C came since the guard was entered (call at step boundaries)."""
+        """Raise ``KeyboardInterrupt`` if a Ctrl-C or SIGTERM came since the guard was entered (call at step boundaries)."""
         if self.requested:
             raise KeyboardInterrupt
 
 
+# The handlers the guard replaces: a signal whose handler is anything else (ignored, as under
+# ``nohup`` or ``&`` for SIGINT, or installed by the caller) is left alone.
+_DEFAULT_HANDLERS = ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL))
+
+
 @contextlib.contextmanager
 def interrupt_guard() -> Iterator[InterruptGuard]:
-    """Within the block, the first SIGINT sets ``guard.requested`` instead of raising; a second raises
-    ``KeyboardInterrupt`` wherever the code is, with ``guard.forced`` True (the caller should not
-    save state then: it may be mid-update). The previous handler comes back on exit.
+    """Within the block, the first SIGINT or SIGTERM sets ``guard.requested`` instead of raising or
+    ending the process; a second raises ``KeyboardInterrupt`` wherever the code is, with
+    ``guard.forced`` True (the caller should not save state then: it may be mid-update). The previous
+    handlers come back on exit.
 
-    Off the main thread, or when someone else installed a SIGINT handler, nothing is installed
-    and Ctrl-C raises where it lands, as usual.
+    Off the main thread nothing is installed. A signal whose handler is not Python's default (an
+    ignored SIGINT in a background job, or a handler someone else installed) is left as it is.
     """
     guard = InterruptGuard()
-    install = threading.current_thread() is threading.main_thread() and (
-        signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    )
-    if not install:
+    if threading.current_thread() is not threading.main_thread():
         yield guard
         return
 
@@ -158,9 +164,14 @@ def interrupt_guard() -> Iterator[InterruptGuard]:
             guard.forced = True
             raise KeyboardInterrupt
         guard.requested = True
+        guard.signal = signum
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {}
+    for signum, default in _DEFAULT_HANDLERS:
+        if signal.getsignal(signum) is default:
+            previous[signum] = signal.signal(signum, handler)
     try:
         yield guard
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler_before in previous.items():
+            signal.signal(signum, handler_before)

@@ -3,8 +3,8 @@
 Errors: a user's mistake (:data:`vmr.errors.USER_ERRORS`: a bad argument, a missing or unreadable
 file, an unknown renderer) prints one line, ``vmr <command>: error: <message>``, and exits 2;
 ``vmr --debug ...`` or ``VMR_DEBUG=1`` prints the traceback too. A command that fails removes
-the output folders it created while they are still empty. Ctrl-C exits with 130 (``vmr fit``
-first saves its checkpoint and says how to resume).
+the output folders it created while they are still empty. Ctrl-C exits with 130; the long jobs
+(``vmr fit``, ``train``, ``adapt``) first save their checkpoint, on SIGTERM as well, and say how to resume.
 
 Threads: torch's intra-op threads are ``--threads``, else ``$OMP_NUM_THREADS``, else the cores
 this process may run on; OpenMP threads wait passively (``OMP_WAIT_POLICY=PASSIVE`` unless set),

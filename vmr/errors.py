@@ -35,7 +35,7 @@ class CheckpointError(UserError, ValueError):
 
 
 class Interrupted(KeyboardInterrupt):
-    """Ctrl-C during a long job, after it saved its state.
+    """Ctrl-C or SIGTERM during a long job, after it saved its state.
 
     ``checkpoint`` is the file written (None when nothing could be saved); ``step`` / ``steps``
     say how far the job got. The command line prints ``str(exc)`` with how to resume and exits 130.
