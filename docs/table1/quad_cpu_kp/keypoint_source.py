@@ -9,15 +9,17 @@ from vmr.model.io import load_model
 
 model_path, out = sys.argv[1], sys.argv[2]
 cfg = EvaluateConfig(renderer="drjit", chamfer_every=0)
+model = load_model(model_path)
+faces, bary, verts = model.keypoint_faces, model.keypoint_barycentrics, model.keypoint_vertices
 res = {}
 for s in (997, 998, 999):
-    m = load_model(model_path)
     for source in ("map", "vertices"):
-        if source == "vertices":
-            m.keypoint_faces = m.keypoint_faces.new_zeros(0)
-            m.keypoint_barycentrics = m.keypoint_barycentrics.new_zeros(0, 3)
-        assert m.keypoint_source == source
-        r = evaluate(m, f"/work/exp/q{s}", cfg, progress=False)
+        if source == "map":
+            model.set_keypoint_map(faces, bary)
+        else:
+            model.set_keypoint_vertices(verts)  # clears the map's points
+        assert model.keypoint_source == source
+        r = evaluate(model, f"/work/exp/q{s}", cfg, progress=False)
         res[f"{s}_{source}"] = {k: {"images": v["images"], "iou": v["iou"], "pck": v["pck"]} for k, v in r["groups"].items()}
         print(s, source, {k: (round(v["iou"], 3), round(v["pck"], 3)) for k, v in r["groups"].items()}, flush=True)
 json.dump({"model": model_path, "results": res}, open(out, "w"), indent=1)
