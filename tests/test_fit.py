@@ -163,8 +163,8 @@ def test_interrupt_inside_a_step_keeps_the_last_whole_checkpoint(monkeypatch, tm
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_in_the_cli(tmp_path, signum):
-    """SIGINT (Ctrl-C) or SIGTERM (`kill`, a batch scheduler) to a running `vmr fit`: exit 130, one line
-    with the checkpoint and the command that resumes."""
+    """SIGINT (Ctrl-C) or SIGTERM (`kill`, a batch scheduler) to a running `vmr fit`: exit 128 + the
+    signal's number (130, 143), one line with the checkpoint and the command that resumes."""
     out = tmp_path / "run"
     argv = ["fit", *TINY, "--steps", "100000", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "vmr", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -178,7 +178,7 @@ def test_ctrl_c_in_the_cli(tmp_path, signum):
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         proc.kill()
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 128 + signum, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
     assert lines[0].startswith("vmr fit: interrupted at step ")

@@ -4,7 +4,8 @@ Errors: a user's mistake (:data:`vmr.errors.USER_ERRORS`: a bad argument, a miss
 file, an unknown renderer) prints one line, ``vmr <command>: error: <message>``, and exits 2;
 ``vmr --debug ...`` or ``VMR_DEBUG=1`` prints the traceback too. A command that fails removes
 the output folders it created while they are still empty. Ctrl-C exits with 130; the long jobs
-(``vmr fit``, ``train``, ``adapt``) first save their checkpoint, on SIGTERM as well, and say how to resume.
+(``vmr fit``, ``train``, ``adapt``) first save their checkpoint, on SIGTERM as well (exit 143), and say how
+to resume.
 
 Threads: torch's intra-op threads are ``--threads``, else ``$OMP_NUM_THREADS``, else the cores
 this process may run on; OpenMP threads wait passively (``OMP_WAIT_POLICY=PASSIVE`` unless set),
@@ -355,7 +356,7 @@ def _run(args, argv: list[str], prog: str, debug: bool, created: list[Path]) -> 
         _remove_if_empty(created)
         hint = f"; resume with: {_resume_hint(argv)}" if exc.checkpoint is not None else ""
         print(f"{prog}: {one_line(exc)}{hint}", file=sys.stderr)
-        return 130
+        return exc.exit_code
     except KeyboardInterrupt:
         _remove_if_empty(created)
         print(f"{prog}: interrupted", file=sys.stderr)

@@ -9,6 +9,7 @@ the path); :class:`UserError` is for mistakes that fit none of them.
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 from renderers import BackendUnavailableError
@@ -38,15 +39,22 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C or SIGTERM during a long job, after it saved its state.
 
     ``checkpoint`` is the file written (None when nothing could be saved); ``step`` / ``steps``
-    say how far the job got. The command line prints ``str(exc)`` with how to resume and exits 130.
+    say how far the job got; ``signum`` the signal that asked for the stop. The command line prints
+    ``str(exc)`` with how to resume and exits with :attr:`exit_code` (130 for Ctrl-C, 143 for SIGTERM).
     """
 
     def __init__(self, message: str, checkpoint: Path | None = None, step: int | None = None,
-                 steps: int | None = None):  # fmt: skip
+                 steps: int | None = None, signum: int | None = None):  # fmt: skip
         super().__init__(message)
         self.checkpoint = checkpoint
         self.step = step
         self.steps = steps
+        self.signum = int(signal.SIGINT) if signum is None else int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's code for a process ended by ``signum``: 128 + the signal's number."""
+        return 128 + self.signum
 
 
 # Exception types whose message is the whole story for a command-line user. KeyError: unknown

@@ -283,10 +283,10 @@ def _train(problem: Problem, state: State, cfg: FitConfig, ckpt: Path, progress:
                 saved = ckpt if ckpt.exists() else None
                 raise FitInterrupted(f"interrupted at step {state.step} of {cfg.steps}; "
                                      + (f"last checkpoint {saved}" if saved else "no checkpoint saved"),
-                                     saved, state.step, cfg.steps) from None  # fmt: skip
+                                     saved, state.step, cfg.steps, guard.signal) from None  # fmt: skip
             atomic_torch_save(state.to_checkpoint(cfg), ckpt)
             raise FitInterrupted(f"interrupted at step {state.step} of {cfg.steps}; checkpoint saved to {ckpt}",
-                                 ckpt, state.step, cfg.steps) from None  # fmt: skip
+                                 ckpt, state.step, cfg.steps, guard.signal) from None  # fmt: skip
     bar.close()
     return time.perf_counter() - t0
 

@@ -645,7 +645,8 @@ def adapt(model: CategoryModel, video_items, config: AdaptConfig | None = None, 
             raise
         done = ckpt if ckpt.exists() else None
         where = f"the checkpoint {done} holds the finished windows" if done else "no window had finished"
-        raise AdaptInterrupted(f"adaptation interrupted; {where}; continue with --resume", done) from None
+        raise AdaptInterrupted(f"adaptation interrupted; {where}; continue with --resume", done,
+                              signum=guard.signal) from None  # fmt: skip
     finally:
         guard_cm.__exit__(None, None, None)
     model.eval()

@@ -634,7 +634,7 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
         except KeyboardInterrupt:
             if guard.forced:  # a second Ctrl-C may land mid-update: keep the last whole checkpoint
                 raise
-            raise TrainingInterrupted(save(), step) from None
+            raise TrainingInterrupted(save(), step, guard.signal) from None
         finally:
             bar.close()
     return model
@@ -642,11 +642,11 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
 
 class TrainingInterrupted(Interrupted):
     """Ctrl-C during training: the checkpoint at ``path`` was written; ``--resume`` continues it
-    (the command line prints the message and exits 130)."""
+    (the command line prints the message and exits 130, or 143 for SIGTERM)."""
 
-    def __init__(self, path: Path, step: int | None = None):
+    def __init__(self, path: Path, step: int | None = None, signum: int | None = None):
         super().__init__(f"interrupted; checkpoint saved to {path}; run the same command with --resume to continue",
-                         checkpoint=path, step=step)  # fmt: skip
+                         checkpoint=path, step=step, signum=signum)  # fmt: skip
         self.path = path
 
 
