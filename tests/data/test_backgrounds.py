@@ -108,7 +108,7 @@ def test_bad_exclusions_are_refused(tmp_path):
         make_background_source("davis:only=x", tmp_path)
 
 
-@pytest.mark.parametrize("kind", ["clutter", "synthetic"])
+@pytest.mark.parametrize("kind", ["clutter", "synthetic", "natural", "procedural"])
 def test_procedural_backgrounds_are_seeded_textured_and_in_range(kind):
     src = make_background_source(kind)
     a = src.sample(np.random.default_rng(3), 64)
@@ -131,6 +131,34 @@ def test_clutter_has_texture_that_a_gradient_lacks():
     clutter = np.mean([roughness(Clutter().sample(rng, 96)) for _ in range(8)])
     solid = np.mean([roughness(Solid().sample(rng, 96)) for _ in range(8)])
     assert clutter > 2 * solid
+
+
+def test_natural_textures_have_a_falling_spectrum_and_photographic_saturation():
+    import cv2
+
+    from vmr.data.backgrounds import Clutter, Natural, _pink_field
+
+    rng = np.random.default_rng(0)
+    # the 1/f field: the power of the lowest frequency band exceeds the highest band's by orders of magnitude
+    power = np.abs(np.fft.fft2(_pink_field(rng, 64, 1.2, 1.0, 0.0))) ** 2
+    f = np.hypot(*np.meshgrid(np.fft.fftfreq(64), np.fft.fftfreq(64)))
+    assert power[(f > 0) & (f < 0.05)].mean() > 100 * power[f > 0.4].mean()
+
+    def saturation(img):
+        return float(cv2.cvtColor(img, cv2.COLOR_RGB2HSV)[..., 1].mean())
+
+    natural = [Natural().sample(rng, 64) for _ in range(16)]
+    clutter = [Clutter().sample(rng, 64) for _ in range(16)]
+    assert np.mean([saturation(x) for x in natural]) < np.mean([saturation(x) for x in clutter])
+    # textured everywhere: no draw is a flat colour
+    assert min(float(x.std(axis=(0, 1)).max()) for x in natural) > 0.01
+
+
+def test_natural_settings_are_checked():
+    from vmr.data.backgrounds import Natural
+
+    with pytest.raises(ValueError, match="motion_p"):
+        Natural(motion_p=1.5)
 
 
 def test_clutter_settings_are_checked():

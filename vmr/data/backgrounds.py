@@ -12,12 +12,14 @@ Sources (all return float32 RGB in [0, 1] of the asked size, drawn with a caller
   the dilated mask, then a random square region of it.
 - :class:`ImageFolder`: user-supplied images (jpg/png), random square regions.
 - :class:`Solid`: a random smooth gradient (no data needed; the fallback in tests).
+- :class:`Natural`: procedural 1/f textures at low saturation, horizons, bars and motion blur (the
+  statistics of outdoor photographs), no data needed.
 - :class:`Clutter`: procedural clutter (multi-scale colour noise under random shapes and strokes),
   no data needed: textured backgrounds for models that will be scored on real video whose frames
   must not appear in training.
 
 :func:`make_background_source` builds one from a short spec string
-("davis", "davis-inpaint", "mixed", "solid", "clutter", "synthetic", or a folder path).
+("davis", "davis-inpaint", "mixed", "solid", "clutter", "synthetic", "natural", "procedural", or a folder path).
 
 DAVIS frames that show an animal outside the mask are left out (:data:`UNANNOTATED_FROM`).
 """
@@ -148,6 +150,94 @@ class Clutter(BackgroundSource):
             img = cv2.GaussianBlur(img, (0, 0), sigma)
         grey = img.mean(axis=2, keepdims=True)
         img = grey + rng.uniform(0.3, 1.0) * (img - grey)  # photographs are rarely fully saturated
+        return np.clip(img, 0, 1).astype(np.float32)
+
+
+def _pink_field(rng, size: int, beta: float, stretch: float, angle: float) -> np.ndarray:
+    """(size, size) float32 noise with amplitude spectrum 1 / f**beta, zero mean, unit std.
+
+    Concretely, white complex noise W(fx, fy) is scaled by 1 / max(f, 1 / size)**beta with
+    f = |(fx, fy)| measured after the frequency axes are rotated by ``angle`` and the first one is
+    multiplied by ``stretch`` (stretch > 1 smears the texture along the direction ``angle`` +
+    90 deg, like grass, sand ripples or motion blur); out = Re(IFFT), standardised.
+    """
+    fy = np.fft.fftfreq(size)[:, None]
+    fx = np.fft.fftfreq(size)[None, :]
+    c, s = np.cos(angle), np.sin(angle)
+    u, v = (c * fx + s * fy) * stretch, -s * fx + c * fy
+    f = np.maximum(np.hypot(u, v), 1.0 / size)
+    spec = (rng.normal(size=(size, size)) + 1j * rng.normal(size=(size, size))) / f**beta
+    spec[0, 0] = 0.0
+    out = np.fft.ifft2(spec).real
+    return ((out - out.mean()) / (out.std() + 1e-12)).astype(np.float32)
+
+
+def _natural_colour(rng) -> np.ndarray:
+    """(3,) RGB in [0, 1] of a random hue at low saturation (most of a photograph's pixels are
+    within about 0.4 of grey), value in [0.2, 0.95]."""
+    hsv = np.array([[[rng.uniform(0, 360), rng.beta(1.5, 4.0), rng.uniform(0.2, 0.95)]]], np.float32)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0]
+
+
+class Natural(BackgroundSource):
+    """Procedural textures with the statistics of outdoor photographs, no data needed.
+
+    Concretely: one or two regions (a random, slightly tilted horizon splits the frame with
+    probability ``horizon_p``), each filled with a 1/f**beta noise texture (beta in [0.8, 1.6],
+    anisotropic with probability 0.5: :func:`_pink_field`) mapped onto a ramp between two
+    low-saturation colours (:func:`_natural_colour`) with a small independent chroma noise; thin
+    light bars (poles, rails, fences) with probability ``bars_p``; then a motion blur along a random
+    direction (length up to 12 % of the side) with probability ``motion_p`` or a Gaussian blur of
+    sigma in [0, 1.2] px, and sensor noise of std 0.01. Values are clipped to [0, 1]; every draw
+    comes from ``rng``.
+    """
+
+    name = "natural"
+
+    def __init__(self, horizon_p: float = 0.5, bars_p: float = 0.3, motion_p: float = 0.5):
+        for k, v in (("horizon_p", horizon_p), ("bars_p", bars_p), ("motion_p", motion_p)):
+            if not 0.0 <= float(v) <= 1.0:
+                raise ValueError(f"{k}={v!r}: expected a probability in [0, 1]")
+        self.horizon_p, self.bars_p, self.motion_p = float(horizon_p), float(bars_p), float(motion_p)
+
+    def _region(self, rng, size: int) -> np.ndarray:
+        aniso = rng.random() < 0.5
+        field = _pink_field(rng, size, rng.uniform(0.8, 1.6), rng.uniform(1.5, 5.0) if aniso else 1.0,
+                            rng.uniform(0, np.pi))  # fmt: skip
+        t = np.clip(0.5 + rng.uniform(0.15, 0.35) * field, 0, 1)[..., None]
+        c0, c1 = _natural_colour(rng), _natural_colour(rng)
+        chroma = rng.uniform(0, 0.025) * np.stack([_pink_field(rng, size, 1.2, 1.0, 0.0) for _ in range(3)], -1)
+        return c0 + (c1 - c0) * t + chroma
+
+    def sample(self, rng, size):
+        img = self._region(rng, size)
+        if rng.random() < self.horizon_p:
+            other = self._region(rng, size)
+            y = np.arange(size, dtype=np.float32)[:, None] / size
+            x = np.arange(size, dtype=np.float32)[None, :] / size
+            edge = rng.uniform(0.1, 0.7) + np.tan(np.radians(rng.uniform(-15, 15))) * (x - 0.5)
+            img = np.where((y < edge)[..., None], other, img)
+        img = np.ascontiguousarray(np.clip(img, 0, 1).astype(np.float32))
+        if rng.random() < self.bars_p:
+            for _ in range(int(rng.integers(1, 6))):
+                colour = tuple(float(c) for c in rng.uniform(0.6, 1.0) * (0.8 + 0.2 * rng.random(3)))
+                p0 = rng.uniform(-0.2, 1.2, 2) * size
+                ang = rng.uniform(0, np.pi)
+                p1 = p0 + 2 * size * np.array([np.cos(ang), np.sin(ang)])
+                width = max(1, int(size * rng.uniform(0.01, 0.05)))
+                cv2.line(img, tuple(int(v) for v in p0), tuple(int(v) for v in p1), colour, width, cv2.LINE_AA)
+        if rng.random() < self.motion_p:
+            n = max(2, int(size * rng.uniform(0.02, 0.12)))
+            kernel = np.zeros((n, n), np.float32)
+            kernel[n // 2, :] = 1.0 / n
+            rot = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), float(rng.uniform(0, 180)), 1.0)
+            kernel = cv2.warpAffine(kernel, rot, (n, n))
+            img = cv2.filter2D(img, -1, kernel / max(kernel.sum(), 1e-6), borderType=cv2.BORDER_REFLECT)
+        else:
+            sigma = float(rng.uniform(0, 1.2))
+            if sigma > 0.3:
+                img = cv2.GaussianBlur(img, (0, 0), sigma)
+        img = img + rng.normal(0, 0.01, img.shape)
         return np.clip(img, 0, 1).astype(np.float32)
 
 
@@ -299,7 +389,7 @@ class Mixed(BackgroundSource):
         return self.sources[int(rng.choice(len(self.sources), p=self.probs))].sample(rng, size)
 
 
-BACKGROUND_KINDS = ("davis", "davis-inpaint", "mixed", "solid", "clutter", "synthetic")
+BACKGROUND_KINDS = ("davis", "davis-inpaint", "mixed", "solid", "clutter", "synthetic", "natural", "procedural")
 
 
 def _kept_sequences(spec: str, data_root) -> list[str]:
@@ -321,7 +411,8 @@ def _kept_sequences(spec: str, data_root) -> list[str]:
 
 def make_background_source(spec: str = "mixed", data_root=None) -> BackgroundSource:
     """'davis' | 'davis-inpaint' | 'mixed' (davis 70 %, inpainted 30 %) | 'solid' | 'clutter' |
-    'synthetic' (clutter 70 %, solid 30 %; no data needed) | a folder/file of images.
+    'synthetic' (clutter 70 %, solid 30 %; no data needed) | 'natural' (:class:`Natural`) |
+    'procedural' (natural 60 %, clutter 30 %, solid 10 %; no data needed) | a folder/file of images.
 
     A DAVIS kind may name sequences to leave out, ``KIND:exclude=SEQ[,SEQ...]`` (e.g.
     ``mixed:exclude=camel,dog``), so that collections for a model scored on those clips never show
@@ -336,6 +427,10 @@ def make_background_source(spec: str = "mixed", data_root=None) -> BackgroundSou
         return Clutter()
     if kind == "synthetic":
         return Mixed([Clutter(), Solid()], [0.7, 0.3])
+    if kind == "natural":
+        return Natural()
+    if kind == "procedural":
+        return Mixed([Natural(), Clutter(), Solid()], [0.6, 0.3, 0.1])
     if kind == "davis":
         return DavisRegions(data_root, sequences=sequences)
     if kind == "davis-inpaint":

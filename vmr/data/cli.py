@@ -9,7 +9,7 @@ The lead wires :func:`add_data_commands` into the ``vmr`` console script::
 Commands:
 
 - ``vmr data collection --assets ro_me_birds --out DIR --n 64 --size 128 [--renderer mitsuba|fast]
-  [--seed 0] [--hold-out flamingo,horse] [--background mixed|davis|davis-inpaint|solid|clutter|synthetic|none|FOLDER]``
+  [--seed 0] [--hold-out flamingo,horse] [--background mixed|davis|davis-inpaint|solid|clutter|synthetic|natural|procedural|none|FOLDER]``
 - ``vmr data video --asset ro_me/flamingo --out DIR [--frames 100] [--size 128] [--renderer ...]``
 - ``vmr data contact-sheet DIR --out sheet.png [--max 64]``
 
@@ -114,8 +114,9 @@ def _view_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spp", type=int, default=32, help="Mitsuba samples per pixel (default 32)")
     p.add_argument("--zbuffer", default="auto", help="z-buffer backend: auto|torch|warp|drjit (default auto)")
     p.add_argument("--background", default="mixed",
-                   help="mixed|davis|davis-inpaint|solid|clutter|synthetic|none or a folder of images (synthetic: "
-                        "procedural clutter 70 %%, gradients 30 %%, no photographs); a DAVIS kind may leave "
+                   help="mixed|davis|davis-inpaint|solid|clutter|synthetic|natural|procedural|none or a folder of "
+                        "images (no photographs: synthetic = clutter 70 %%, gradients 30 %%; natural = 1/f textures "
+                        "at photographic saturation; procedural = natural 60 %%, clutter 30 %%, gradients 10 %%); a DAVIS kind may leave "
                         "sequences out: mixed:exclude=camel,dog (default mixed)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--data-root", default=None,
