@@ -19,6 +19,9 @@ def main(argv: list[str]) -> None:
     if len(argv) < 3:
         sys.exit(__doc__)
     src, dst, base = Path(argv[0]), Path(argv[1]), json.loads(Path(argv[2]).read_text())
+    bad = [a for a in argv[3:] if "=" not in a]
+    if bad:
+        sys.exit(f"expected NAME=VALUE, got {bad}")
     args = dict(a.split("=", 1) for a in argv[3:])
     data = args.pop("data", None)
     state = torch.load(src / "stage1.ckpt.pt", map_location="cpu", weights_only=False)
