@@ -1,26 +1,30 @@
 #!/bin/bash
-# Score a quadruped model on the three held-out test sets the Table 1 runs use and print one line per set.
-# Usage: scripts/eval_test_sets.sh NAME MODEL OUTDIR
-#   test sets: /work/exp/q997, q998 (600 images; Chamfer on every 1000th) and q999 (240; Chamfer on every 4th)
-#   writes OUTDIR/eval_NAME_SEED.json and .log
+# Score a model on held-out test sets and print one line per set.
+# Usage: [TEST_SETS="..."] [CHAMFER_EVERY=K] [PREFIX=P] scripts/eval_test_sets.sh NAME MODEL OUTDIR
+#   TEST_SETS: folders under /work/exp (default the quadruped Table 1 sets "q997 q998 q999"; q997 and q998 hold
+#   600 images, q999 240); CHAMFER_EVERY: Chamfer on every K-th image (default 1000, and 4 on q999);
+#   writes OUTDIR/${PREFIX:-eval}_NAME_SET.json and .log, SET without a leading "q" (eval_NAME_997.json).
 set -e
-name=$1 model=$2 out=$3
+name=$1 model=$2 out=$3 prefix=${PREFIX:-eval}
+sets=${TEST_SETS:-q997 q998 q999}
 cd "$(dirname "$0")/.." && source .venv/bin/activate
 export OMP_NUM_THREADS=1
-for s in 997 998 999; do
-  ce=1000; [ $s = 999 ] && ce=4
-  python -m vmr evaluate --checkpoint "$model" --data /work/exp/q$s --split test --chamfer-every $ce --renderer drjit \
-    --json "$out/eval_${name}_$s.json" > "$out/eval_${name}_$s.log" 2>&1
+for set in $sets; do
+  ce=1000; [ "$set" = q999 ] && ce=4
+  python -m vmr evaluate --checkpoint "$model" --data "/work/exp/$set" --split test --chamfer-every "${CHAMFER_EVERY:-$ce}" \
+    --renderer drjit --json "$out/${prefix}_${name}_${set#q}.json" > "$out/${prefix}_${name}_${set#q}.log" 2>&1
 done
-python3 - "$name" "$out" <<'PY'
+python3 - "$name" "$out/${prefix}_${name}" $(for set in $sets; do echo "${set#q}"; done) <<'PY'
 import json, sys
-name, out = sys.argv[1:]
+name, stem, sets = sys.argv[1], sys.argv[2], sys.argv[3:]
 nan = float("nan")
-for s in (997, 998, 999):
-    groups = json.load(open(f"{out}/eval_{name}_{s}.json"))["groups"]
+for s in sets:
+    groups = json.load(open(f"{stem}_{s}.json"))["groups"]
     row = []
     for k in ("seen", "held_out"):
         v = groups[k]
+        if not v["images"]:  # a set of the held-out animal alone has no seen images
+            continue
         pck = nan if v["pck"] is None else v["pck"]  # None: a model without keypoints
         cd = v.get("chamfer_symmetric") or nan
         row.append(f"{k} n={v['images']} iou={v['iou']:.3f} pck={pck:.3f} cd={cd:.3f}")
