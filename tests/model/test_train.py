@@ -179,6 +179,59 @@ def test_stage2_lr_sets_the_network_rate_of_stage2_only():
         T.TrainConfig(data="x", stage2_lr=0.0)
 
 
+def test_lr_steps_scale_the_network_rate_from_a_fraction_of_the_stage():
+    cfg = T.TrainConfig(data="x", lr=3e-4, lr_steps=((0.8, 0.5), (0.9, 0.1)))
+    rates = [T.scheduled_lr(cfg, "stage1", k, 10) for k in range(10)]
+    assert rates == pytest.approx([3e-4] * 8 + [1.5e-4, 3e-5])
+    assert T.scheduled_lr(T.TrainConfig(data="x"), "stage2", 9, 10) == T.TrainConfig().lr
+    again = T.TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))  # lists in JSON -> pairs
+    assert again == cfg and again.lr_steps == ((0.8, 0.5), (0.9, 0.1))
+    for bad, word in [(((0.5, 0.1), (0.4, 0.1)), "above the one before"), (((1.0, 0.1),), r"in \(0, 1\)"),
+                      (((0.5, 0.0),), "factor"), (((0.5,),), "pair"), ([[0.5, 0.1]], "tuple")]:
+        with pytest.raises(ValueError, match=word):
+            T.TrainConfig(data="x", lr_steps=bad)
+
+
+def test_lr_steps_flag_parses_pairs():
+    import argparse
+
+    from vmr.model.cli import add_train_arguments, train_config_from_args
+
+    ap = argparse.ArgumentParser()
+    add_train_arguments(ap)
+    args = ap.parse_args(["--data", "d", "--out", "o", "--lr-steps", "0.8:0.333,0.95:0.1"])
+    assert train_config_from_args(args).lr_steps == ((0.8, 0.333), (0.95, 0.1))
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--data", "d", "--out", "o", "--lr-steps", "0.8"])
+
+
+def test_lr_steps_apply_in_training_and_resume_exactly(tiny_collection, tmp_path):
+    """The rate drops at the scheduled step (log.csv's lr), changes the result, and a run stopped
+    exactly at the drop and resumed ends bit for bit where the uninterrupted run ends."""
+    import csv
+
+    from vmr.model.io import load_model
+
+    cfg = tiny_config(tiny_collection, stage1_steps=4, stage2_steps=0, lr=1e-3, lr_steps=((0.5, 0.1),))
+    T.train(cfg, tmp_path / "full", stages=("stage1",), progress=False)
+    with open(tmp_path / "full" / "log.csv") as f:
+        logged = {int(r["step"]): float(r["value"]) for r in csv.DictReader(f) if r["key"] == "lr"}
+    assert logged[1] == pytest.approx(1e-3) and logged[4] == pytest.approx(1e-4)
+    T.train(dataclasses.replace(cfg, lr_steps=()), tmp_path / "flat", stages=("stage1",), progress=False)
+
+    def stop_at_drop(stage, step, logged):
+        if step == 2 and not (tmp_path / "stopped").exists():
+            (tmp_path / "stopped").touch()
+            raise KeyboardInterrupt
+
+    with pytest.raises(T.TrainingInterrupted):
+        T.train(cfg, tmp_path / "resumed", stages=("stage1",), progress=False, callback=stop_at_drop)
+    T.train(cfg, tmp_path / "resumed", stages=("stage1",), progress=False, resume=True)
+    ref, got, flat = (_params(load_model(tmp_path / d / "stage1.model.pt")) for d in ("full", "resumed", "flat"))
+    assert all(torch.equal(ref[k], got[k]) for k in ref)
+    assert any(not torch.equal(ref[k], flat[k]) for k in ref if ref[k].is_floating_point())
+
+
 def _params(model):
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 

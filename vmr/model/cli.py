@@ -19,6 +19,19 @@ def _uv_size(text: str) -> tuple[int, int]:
 
 _uv_size.__name__ = "uv size"
 
+
+def _lr_steps(text: str) -> tuple[tuple[float, float], ...]:
+    """"0.8:0.333,0.95:0.1" -> ((0.8, 0.333), (0.95, 0.1)); "" or "none" -> () (a constant rate)."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple((float(f), float(x)) for f, x in (item.split(":") for item in text.split(",")))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FRACTION:FACTOR[,FRACTION:FACTOR...], got {text!r}") from None
+
+
+_lr_steps.__name__ = "lr steps"
+
 # TrainConfig fields settable from the command line (flag name = field name with dashes)
 _TRAIN_FLAGS = {
     "renderer": (str, "renderer backend (auto: the fastest available for the device)"),
@@ -27,6 +40,8 @@ _TRAIN_FLAGS = {
     "batch_size": (int, "global batch size"),
     "lr": (float, "Adam learning rate"),
     "template_lr": (float, "Adam learning rate of the stage-1 template's vertices"),
+    "lr_steps": (_lr_steps, "step schedule of the network's rate in each stage, FRACTION:FACTOR,...: from that "
+                            "fraction of the stage's steps on, the rate times FACTOR (e.g. 0.8:0.333)"),
     "encoder": (str, "resnet18 | resnet50"),
     "norm": (str, "group (ACMR-vid) | batch (ACMR)"),
     "uv_size": (_uv_size, "texture-flow size H,W (multiples of 32)"),

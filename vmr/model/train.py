@@ -81,6 +81,25 @@ STAGE2_KEYPOINTS = ("map", "vertices")
 BASES_FROM = ("images", "identities")
 
 
+def check_lr_steps(steps) -> None:
+    """Refuse a malformed ``TrainConfig.lr_steps`` with a message that names the problem."""
+    if not isinstance(steps, tuple):
+        raise ValueError(f"TrainConfig.lr_steps={steps!r}: expected a tuple of (fraction, factor) pairs")
+    last = 0.0
+    for pair in steps:
+        ok = isinstance(pair, tuple) and len(pair) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in pair)
+        if not ok:
+            raise ValueError(f"TrainConfig.lr_steps: {pair!r} is not a (fraction, factor) pair of numbers")
+        fraction, factor = pair
+        if not last < fraction < 1.0:
+            raise ValueError(f"TrainConfig.lr_steps: fraction {fraction!r} must lie in (0, 1) and above the one "
+                             f"before it ({last!r})")  # fmt: skip
+        if not factor > 0:
+            raise ValueError(f"TrainConfig.lr_steps: factor {factor!r} must be > 0")
+        last = fraction
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (saved in every checkpoint; a resume checks it).
@@ -101,6 +120,11 @@ class TrainConfig:
     not at 1e-4, ``docs/model_results.md``); ``self_template_gradient``: the self-supervised template is also
     trained by gradient (at ``template_lr``) between the swaps, as the keypoint chain's is (False:
     the swaps alone move it, UMR's rule; at toy scale that measured worse, ``docs/model_results.md``).
+    ``lr_steps``: a step schedule of the network's rate inside each stage, ``((fraction, factor), ...)``
+    with fractions increasing in (0, 1): from step ``round(fraction * steps)`` of the stage on, the rate
+    is :func:`stage_lr` times ``factor`` (:func:`scheduled_lr`); the template keeps ``template_lr``.
+    () is a constant rate. ``((0.8, 1 / 3),)`` is the CPU quadruped's 3e-4 -> 1e-4 for the last 20 %
+    (``docs/model_results.md``, eighteenth session: +0.03 held-out mask IoU).
     """
 
     data: str = ""
@@ -139,6 +163,7 @@ class TrainConfig:
     self_template_gradient: bool = True
     stage2_keypoints: str = "map"
     stage2_lr: float | None = None
+    lr_steps: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
         for name in ("batch_size", "save_every", "val_every", "val_images", "texels_per_side", "num_bases",
@@ -173,6 +198,7 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or not math.isfinite(v):
                 raise ValueError(f"TrainConfig.{name}={v!r}: expected a number > 0")
+        check_lr_steps(self.lr_steps)
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -181,6 +207,8 @@ class TrainConfig:
     def from_dict(d: dict) -> TrainConfig:
         d = dict(d)
         d["uv_size"] = tuple(d.get("uv_size", (64, 128)))
+        if isinstance(d.get("lr_steps"), (list, tuple)):
+            d["lr_steps"] = tuple(tuple(p) if isinstance(p, (list, tuple)) else p for p in d["lr_steps"])
         for key in ("stage1_weights", "stage2_weights", "self_weights"):
             if key in d and isinstance(d[key], dict):
                 d[key] = LossWeights(**d[key])
@@ -537,6 +565,17 @@ def stage_lr(cfg: TrainConfig, stage: str) -> float:
     return cfg.stage2_lr if stage == "stage2" and cfg.stage2_lr is not None else cfg.lr
 
 
+def scheduled_lr(cfg: TrainConfig, stage: str, step: int, total: int) -> float:
+    """The network's rate for the update that takes ``stage`` from ``step`` to ``step + 1`` of ``total``:
+    :func:`stage_lr` times the factor of the last ``cfg.lr_steps`` entry with ``round(fraction * total)
+    <= step`` (1 before the first). A function of the step alone, so a resumed run gets the same rates."""
+    factor = 1.0
+    for fraction, f in cfg.lr_steps:
+        if step >= int(round(fraction * total)):
+            factor = f
+    return stage_lr(cfg, stage) * factor
+
+
 def make_optimizer(model: CategoryModel, cfg: TrainConfig, stage: str = "stage1") -> torch.optim.Adam:
     """Adam over every parameter: :func:`stage_lr`, but ``cfg.template_lr`` for a learned template."""
     lr = stage_lr(cfg, stage)
@@ -613,6 +652,8 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                     loss, logged = combine_losses(terms, phase.weights)
                     if not math.isfinite(logged["total"]):
                         raise FloatingPointError(f"{stage} step {step}: loss is {logged['total']} ({logged})")
+                    rate = scheduled_lr(cfg, stage, step, total)
+                    optimizer.param_groups[0]["lr"] = rate  # group 0 is the network (make_optimizer)
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     optimizer.step()
@@ -622,7 +663,7 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                     if ctx.callback is not None:
                         ctx.callback(stage, step, logged)
                     if ctx.logger is not None and (step % 10 == 0 or step == phase.end):
-                        ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0})
+                        ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0, "lr": rate})
                     if step % cfg.val_every == 0 or step == total:
                         metrics = evaluate_images(model, objective, ctx.val, device, limit=cfg.val_images)
                         if ctx.logger is not None:
