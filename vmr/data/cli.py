@@ -173,11 +173,13 @@ def add_data_commands(subparsers) -> argparse.ArgumentParser:
     c = sub.add_parser("collection", help="render a single-view image collection with masks + keypoints")
     c.add_argument("--assets", required=True,
                    help="comma-separated asset names or groups (ro_me_birds, ro_me_quadrupeds, quaternius, "
-                        "procedural_birds = procedural/bird@1..8). procedural/bird@N is the procedural bird of "
-                        "seed N (a range: procedural/bird@1..8); seed 0 (procedural/bird) is reserved for vmr demo")
+                        "procedural_birds = procedural/bird@1..8, procedural_quadrupeds = procedural/quadruped@1..8). "
+                        "procedural/bird@N (procedural/quadruped@N) is the procedural bird (quadruped) of seed N "
+                        "(a range: procedural/bird@1..8); seed 0 (procedural/bird) is reserved for vmr demo")
     c.add_argument("--n", type=int, default=64, help="number of samples (default 64)")
     c.add_argument("--hold-out", default="",
-                   help="animals held out entirely (test only) by bare name, e.g. flamingo,horse or bird@3")
+                   help="animals held out entirely (test only) by bare name, e.g. flamingo,horse, bird@3 or "
+                        "quadruped@3")
     c.add_argument("--split-fractions", default="0.8,0.1,0.1", help="train,val,test probabilities")
     c.add_argument("--overwrite", action="store_true", help="reuse --out even if made with another config")
     c.add_argument("--sheet", action="store_true", help="also write DIR/contact_sheet.png")

@@ -133,6 +133,8 @@ def asset_groups() -> dict[str, list[str]]:
 
     "procedural_birds" is the procedural bird of each of ``registry.TRAINING_SEEDS`` (1..8):
     eight identities of one topology; seed 0 (``registry.DEMO_SEED``) is left for ``vmr demo``.
+    "procedural_quadrupeds" is the procedural quadruped of the same seeds (bare names
+    ``quadruped@N``, so ``--hold-out quadruped@3`` holds out one of them and no bird).
     """
     from vmr.data import registry as reg
 
@@ -141,6 +143,7 @@ def asset_groups() -> dict[str, list[str]]:
         "ro_me_quadrupeds": [f"ro_me/{n}" for n in reg.RO_ME_QUADRUPEDS] + ["ro_me/goat", "ro_me/elk"],
         "quaternius": [f"quaternius/{n}" for n in reg.QUATERNIUS],
         "procedural_birds": [reg.procedural_name("bird", s) for s in reg.TRAINING_SEEDS],
+        "procedural_quadrupeds": [reg.procedural_name("quadruped", s) for s in reg.TRAINING_SEEDS],
     }
 
 
@@ -162,7 +165,8 @@ def expand_assets(spec) -> list[str]:
 
 
 def bare_name(asset: str) -> str:
-    """"ro_me/horse" -> "horse", "quaternius/Fox/Gallop" -> "fox" (the animal, lower case)."""
+    """"ro_me/horse" -> "horse", "quaternius/Fox/Gallop" -> "fox", "procedural/quadruped@3" -> "quadruped@3"
+    (the animal, lower case)."""
     parts = str(asset).strip("/").split("/")
     if parts[0].lower() == "quaternius" and len(parts) > 1:
         return parts[1].lower()

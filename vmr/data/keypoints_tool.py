@@ -16,8 +16,8 @@ z = 1 the head end). A rule is one of
     None                            the animal has no such point (-1)
 
 glb/Flamingo and glb/Horse are the ro.me artwork re-exported with split vertices: their
-keypoints are the vertices nearest the ro.me keypoints' positions. The procedural bird's are
-structural (see ``vmr.data.procedural``).
+keypoints are the vertices nearest the ro.me keypoints' positions. The procedural bird's and
+quadruped's are structural (see ``vmr.data.procedural``).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ REFERENCE = {
     "quaternius_wolf": ("quaternius/Wolf", {"clip": None}),
     "spot_cow": ("cow", {}),
     "procedural_bird": ("procedural/bird", {}),
+    "procedural_quadruped": ("procedural/quadruped", {}),
 }
 MAPPED = {"glb_flamingo": "ro_me_flamingo", "glb_horse": "ro_me_quadruped"}
 

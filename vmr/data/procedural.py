@@ -132,6 +132,31 @@ def _rotate(p: np.ndarray, pivot, axis: str, ang) -> np.ndarray:
     return np.einsum("nij,nj->ni", _rot(axis, ang), p - pivot) + pivot
 
 
+def _check_num_frames(num_frames) -> None:
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1; got {num_frames}")
+
+
+def _add_eye(B: _Builder, name: str, centre, r: float, side: int, n: int, color) -> np.ndarray:
+    """A small sphere of radius ``r`` lofted along +-x (``side``), so its last (outer) pole faces
+    outward: the eye keypoint. Adds it to ``B``; returns its vertices."""
+    u = np.linspace(0, 1, n)
+    cl = np.asarray(centre, dtype=np.float64)[None] + np.outer(u - 0.5, [side * 1.6 * r, 0, 0])
+    pr = r * np.sin(np.pi * (0.08 + 0.84 * u))
+    ve, fe = loft(cl, pr, pr, ref=(0, 1, 0))
+    B.add(name, ve, fe, color)
+    return ve
+
+
+def _finish(kind: str, seed: int, P: dict, kp: dict, part, names, rest, faces, colors, nf: int, pose):
+    """The AnimatedMesh of a procedural animal (category ``kind``, topology ``procedural_<kind>``)."""
+    meta = {"seed": seed, "keypoints": {k: int(i) for k, i in kp.items()}, "part": part, "part_names": names,
+            "params": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in P.items()}}  # fmt: skip
+    return finish_mesh("procedural", "procedural", rest, faces, name=f"procedural_{kind}_{seed}", category=kind,
+                       topology=f"procedural_{kind}", num_frames=nf, frame_fn=pose,
+                       vertex_colors=colors.astype(np.float32), fps=24.0, meta=meta)  # fmt: skip
+
+
 # --------------------------------------------------------------------------------------------
 # bird
 
@@ -185,8 +210,7 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
         ``meta["keypoints"]`` (name -> vertex index, the bird keypoint list) and
         ``meta["part"]`` (V,) int part label with ``meta["part_names"]``.
     """
-    if num_frames < 1:
-        raise ValueError(f"num_frames must be >= 1; got {num_frames}")
+    _check_num_frames(num_frames)
     rng = np.random.default_rng(seed)
     P = _bird_parts(rng)
     S = BIRD_SEGMENTS
@@ -229,14 +253,9 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     B.add("beak", vk, fk, P["c_beak"])
 
     # eyes: small spheres on the head sides, slightly forward and up
-    er = 0.22 * hr
     for side, nm in ((1, "left_eye"), (-1, "right_eye")):
-        ec = head_c + np.array([side * 0.78 * hr, 0.25 * hr, 0.4 * hr])
-        ue = np.linspace(0, 1, S["eye"])
-        cl = ec[None] + np.outer(ue - 0.5, [side * 1.6 * er, 0, 0])
-        pr = er * np.sin(np.pi * (0.08 + 0.84 * ue))
-        ve, fe = loft(cl, pr, pr, ref=(0, 1, 0))
-        B.add(nm, ve, fe, P["c_eye"])
+        ve = _add_eye(B, nm, head_c + np.array([side * 0.78 * hr, 0.25 * hr, 0.4 * hr]), 0.22 * hr, side, S["eye"],
+                      P["c_eye"])  # fmt: skip
 
     # wings: lofted along +-x from the shoulders; thin in y, chord in z, swept back, round tip
     span, chord = P["span"], P["chord"]
@@ -332,8 +351,305 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
         v[:, 1] -= 0.04 * np.sin(ph)  # body bobs opposite to the wings
         return v.astype(np.float32)
 
-    meta = {"seed": seed, "keypoints": {k: int(i) for k, i in kp.items()}, "part": part, "part_names": names,
-            "params": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in P.items()}}  # fmt: skip
-    return finish_mesh("procedural", "procedural", rest, faces, name=f"procedural_bird_{seed}", category="bird",
-                       topology="procedural_bird", num_frames=nf, frame_fn=pose,
-                       vertex_colors=colors.astype(np.float32), fps=24.0, meta=meta)  # fmt: skip
+    return _finish("bird", seed, P, kp, part, names, rest, faces, colors, nf, pose)
+
+
+# --------------------------------------------------------------------------------------------
+# quadruped
+
+#: Real coat colours, (hue, saturation, value) ranges: bay / brown, chestnut, tan / fawn, grey,
+#: black, white / cream, pink (pig).
+COATS = (
+    ((0.05, 0.08), (0.55, 0.8), (0.3, 0.5)),
+    ((0.04, 0.07), (0.6, 0.85), (0.5, 0.7)),
+    ((0.08, 0.11), (0.35, 0.6), (0.65, 0.85)),
+    ((0.0, 1.0), (0.0, 0.07), (0.45, 0.7)),
+    ((0.0, 1.0), (0.0, 0.15), (0.07, 0.16)),
+    ((0.09, 0.12), (0.04, 0.16), (0.85, 0.95)),
+    ((0.97, 1.02), (0.25, 0.4), (0.8, 0.9)),
+)
+_CREAM = np.array([0.93, 0.88, 0.78])
+_GOLDEN = 0.6180339887498949  # seeds k * golden (mod 1) spread evenly over [0, 1)
+
+
+def _quadruped_parts(seed: int, rng: np.random.Generator):
+    """Random proportions and colours of a quadruped.
+
+    ``leg_u`` (0: short legs, dog / pig; 1: long, horse / deer) is the golden-ratio sequence of
+    the seed (plus a little noise), so any few consecutive seeds span short to long legs; the
+    neck, girth and feet follow it loosely (long-legged animals: longer, raised necks, hooves).
+    """
+    leg_u = float(np.clip((seed * _GOLDEN) % 1.0 + rng.uniform(-0.04, 0.04), 0, 1))
+    neck_u = float(np.clip(0.6 * leg_u + 0.4 * rng.uniform(), 0, 1))
+    bl = rng.uniform(0.85, 1.0)
+    bh = bl * rng.uniform(0.16, 0.23) * (1.15 - 0.25 * leg_u)
+    p = dict(
+        leg_u=leg_u,
+        body_len=bl,
+        body_h=bh,
+        body_w=bh * rng.uniform(0.78, 1.02),
+        leg_len=bl * (0.3 + 0.68 * leg_u),
+        leg_r=bh * rng.uniform(0.2, 0.34),
+        neck_len=bl * (0.14 + 0.56 * neck_u**1.4),
+        neck_angle=np.radians(12 + 58 * float(np.clip(neck_u + rng.uniform(-0.15, 0.15), 0, 1))),
+        head_r=bl * rng.uniform(0.075, 0.11) * (1.12 - 0.2 * leg_u),
+        head_pitch=rng.uniform(0.2, 0.45) + 0.45 * neck_u,
+        snout_len=rng.uniform(0.35, 1.5),
+        snout_r=rng.uniform(0.5, 0.72),
+        ear_len=rng.uniform(0.45, 1.25),
+        ear_w=rng.uniform(0.3, 0.6),
+        ear_spread=rng.uniform(0.25, 1.0) if rng.uniform() < 0.8 else rng.uniform(1.6, 2.1),  # upright or floppy
+        tail_len=bl * rng.uniform(0.06, 0.7),
+        tail_r=bl * rng.uniform(0.012, 0.035),
+        tail_bush=rng.uniform(0, 1) ** 2,
+        tail_lift=rng.uniform(-0.5, 0.6),
+        tail_bend=rng.uniform(0.3, 1.8),
+        paw=float(np.clip(1.1 - 1.3 * leg_u + rng.uniform(-0.2, 0.2), 0, 1)),
+        stride=rng.uniform(0.26, 0.4),
+        knee_flex=rng.uniform(0.6, 1.0),
+        nod=rng.uniform(0.04, 0.1),
+        tail_sway=rng.uniform(0.15, 0.4),
+    )
+    (h0, h1), (s0, s1), (v0, v1) = COATS[int(rng.integers(len(COATS)))]
+    base = _hsv(rng.uniform(h0, h1), rng.uniform(s0, s1), rng.uniform(v0, v1))
+    p["c_body"] = base
+    p["c_belly"] = base + rng.uniform(0.3, 0.75) * (_CREAM - base)
+    p["c_leg"] = base * rng.uniform(0.45, 0.8)
+    p["c_hoof"] = _hsv(rng.uniform(0.05, 0.1), rng.uniform(0.2, 0.5), rng.uniform(0.08, 0.22))
+    p["c_nose"] = base * rng.uniform(0.35, 0.6) if rng.uniform() < 0.7 else _hsv(0.98, 0.35, 0.75)
+    p["c_eye"] = np.array([0.03, 0.03, 0.03])
+    # optional patches (pinto / piebald): a few blobs (centre as body fractions, radius) of another colour
+    n_patch = int(rng.integers(3, 6)) if rng.uniform() < 0.35 else 0
+    p["patches"] = [[rng.uniform(-0.5, 0.5), rng.uniform(0, 2 * np.pi), rng.uniform(0.1, 0.22)] for _ in range(n_patch)]
+    p["c_patch"] = (_hsv(0.1, 0.08, 0.93) if base.mean() < 0.55 else _hsv(rng.uniform(0.04, 0.08), 0.5, 0.2))
+    return p
+
+
+QUADRUPED_SEGMENTS = dict(body=16, neck=6, head=10, snout=6, ear=6, eye=5, tail=10, upper=6, lower=6, hoof=5)
+#: Legs: name, side (+1 left), front (True) or back; diagonal pairs (left front + right back) step together.
+LEGS = (("left_front", 1, True), ("right_front", -1, True), ("left_back", 1, False), ("right_back", -1, False))
+
+
+def _along(p0, p1, n: int) -> np.ndarray:
+    u = np.linspace(0, 1, n)[:, None]
+    return np.asarray(p0, dtype=np.float64) * (1 - u) + np.asarray(p1, dtype=np.float64) * u
+
+
+def _capsule(p0, p1, r, aspect: float = 1.0, ref=(1.0, 0.0, 0.0)):
+    """A :func:`loft` from ``p0`` to ``p1`` with radii ``r`` (N - 2 rings, evenly spaced) and round
+    ends: one more ring half a radius beyond each end and the poles a radius beyond, so segments
+    meeting at a joint overlap in a ball there however the joint bends. ``aspect``: ra / rb."""
+    p0, p1, r = np.asarray(p0, dtype=np.float64), np.asarray(p1, dtype=np.float64), np.asarray(r, dtype=np.float64)
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    c = np.concatenate([[p0 - 0.5 * r[0] * t], _along(p0, p1, len(r)), [p1 + 0.5 * r[-1] * t]])
+    rr = np.concatenate([[0.87 * r[0]], r, [0.87 * r[-1]]])
+    return loft(c, aspect * rr, rr, ref=ref, tip0=p0 - r[0] * t, tip1=p1 + r[-1] * t)
+
+
+def _down(a: float) -> np.ndarray:
+    """Unit vector pointing down, swung forward (+z) by ``a`` radians."""
+    return np.array([0.0, -np.cos(a), np.sin(a)])
+
+
+def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
+    """A parametric articulated quadruped: barrel body (deeper at the chest), neck, head, snout,
+    ears, eyes, tail, four legs of an upper and a lower segment (knee / hock) and a hoof or paw;
+    it walks (diagonal pairs), the body bobs and rolls, the head nods and the tail sways.
+
+    The seed spans dogs and pigs (legs ~0.3 of the body length, short horizontal necks) to horses,
+    deer and giraffe-ish animals (legs ~1, long raised necks), with real coat colours.
+
+    Args:
+        seed: random proportions and colours (the topology is the same for every seed).
+        num_frames: frames of one walk cycle (loops).
+
+    Returns:
+        AnimatedMesh(category="quadruped", topology="procedural_quadruped"), standing on y = 0,
+        with per-vertex colours, ``meta["keypoints"]`` (the quadruped keypoint list), ``meta["part"]``
+        / ``meta["part_names"]``, ``meta["params"]`` and ``meta["seed"]``.
+    """
+    _check_num_frames(num_frames)
+    rng = np.random.default_rng(seed)
+    P = _quadruped_parts(seed, rng)
+    S = QUADRUPED_SEGMENTS
+    bl, bw, bh, ll, lr = P["body_len"], P["body_w"], P["body_h"], P["leg_len"], P["leg_r"]
+    X = (1.0, 0.0, 0.0)  # loft reference of the parts in the sagittal plane (their tangents stay _|_ x)
+    B = _Builder()
+    pivots = {}
+
+    # body: along +z (rump -> chest); the shoulder / hip joints sit 0.35 bh below its axis, ll above the ground
+    yb = ll + 0.35 * bh
+    u = np.linspace(0, 1, S["body"])
+    chest = np.exp(-(((u - 0.72) / 0.2) ** 2))
+    end = np.sin(np.pi * (0.03 + 0.94 * u)) ** 0.45
+    body_c = np.stack([np.zeros_like(u), yb - 0.1 * bh * chest + 0.05 * bh * np.sin(np.pi * u), (u - 0.5) * bl], 1)
+    ra_body = bh * end * (0.92 + 0.22 * chest)
+    vb, fb = loft(body_c, ra_body, bw * end * (0.94 + 0.08 * chest), ref=(0, 1, 0))
+    ring_c = np.concatenate([body_c[:1], body_c.repeat(RING, 0), body_c[-1:]])
+    ring_r = np.concatenate([ra_body[:1], ra_body.repeat(RING), ra_body[-1:]])
+    belly = np.clip((ring_c[:, 1] - vb[:, 1]) / np.maximum(ring_r, 1e-6) * 1.6 - 0.5, 0, 1)[:, None]
+    B.add("body", vb, fb, (1 - belly) * P["c_body"] + belly * P["c_belly"])
+
+    # neck: from the top of the chest, raised by neck_angle
+    th = P["neck_angle"]
+    ndir, nup = np.array([0.0, np.sin(th), np.cos(th)]), np.array([0.0, np.cos(th), -np.sin(th)])
+    neck_base = np.array([0.0, yb + 0.15 * bh, 0.28 * bl])  # inside the chest, so no rim shows
+    poll = neck_base + P["neck_len"] * ndir
+    hr = P["head_r"]
+    un = np.linspace(0, 1, S["neck"])
+    neck_c = _along(neck_base, poll, S["neck"]) + np.outer(0.06 * P["neck_len"] * np.sin(np.pi * un), nup)
+    rn = 0.52 * bh * (1 - un) ** 1.3 + 0.8 * hr * (1 - (1 - un) ** 1.3)
+    vn, fn = loft(neck_c, 0.85 * rn, rn, ref=X)
+    throat = np.clip(((vn - np.concatenate([neck_c[:1], neck_c.repeat(RING, 0), neck_c[-1:]])) @ -nup) / rn.max()
+                     * 1.5 - 0.3, 0, 1)[:, None]  # fmt: skip
+    B.add("neck", vn, fn, (1 - throat) * P["c_body"] + throat * P["c_belly"],
+          param=np.concatenate([[0], un.repeat(RING), [1]]))  # fmt: skip
+
+    # head: an egg along d (forward, pitched down), behind it the poll on the neck top
+    ph_ = P["head_pitch"]
+    d, hup = np.array([0.0, -np.sin(ph_), np.cos(ph_)]), np.array([0.0, np.cos(ph_), np.sin(ph_)])
+    hl = 2.3 * hr
+    head_c = poll + d * 0.3 * hl + hup * 0.15 * hr
+    uh = np.linspace(0, 1, S["head"])
+    hprof = np.sin(np.pi * (0.03 + 0.94 * uh)) ** 0.7
+    vh, fh = loft(_along(head_c - 0.5 * hl * d, head_c + 0.5 * hl * d, S["head"]), 0.82 * hr * hprof * (1 - 0.2 * uh),
+                  hr * hprof * (1 - 0.15 * uh), ref=X)  # fmt: skip
+    B.add("head", vh, fh, P["c_body"])
+
+    # snout / muzzle: a blunt tube out of the head front, a little below its axis; the tip pole is the nose
+    sl, sr = P["snout_len"] * hr, P["snout_r"] * hr
+    us = np.linspace(0, 1, S["snout"])
+    s0, s1 = head_c + 0.15 * hl * d - 0.2 * hr * hup, head_c + (0.45 * hl + sl) * d - 0.3 * hr * hup
+    sprof = 1 - 0.2 * us - 0.4 * np.clip((us - 0.7) / 0.3, 0, 1) ** 2
+    nose = s1 + d * 0.3 * sr * sprof[-1]
+    vs, fs = loft(_along(s0, s1, S["snout"]), 0.85 * sr * sprof, sr * sprof, ref=X, tip1=nose)
+    tipw = np.clip((np.concatenate([[0], us.repeat(RING), [1.2]]) - 0.6) / 0.4, 0, 1)[:, None] ** 2
+    B.add("snout", vs, fs, (1 - tipw) * P["c_body"] + tipw * P["c_nose"])
+
+    # eyes: on the head sides, forward and up
+    for side, nm in ((1, "left_eye"), (-1, "right_eye")):
+        ve = _add_eye(B, nm, head_c + 0.12 * hl * d + 0.3 * hr * hup + np.array([side * 0.68 * hr, 0, 0]), 0.17 * hr,
+                      side, S["eye"], P["c_eye"])  # fmt: skip
+
+    # ears: flat leaves on the back of the head, up and out (or floppy: out and down); the tip pole is the keypoint
+    el, ew, spread = P["ear_len"] * hr, P["ear_w"] * P["ear_len"] * hr, P["ear_spread"]
+    ue = np.linspace(0, 1, S["ear"])
+    wid = ew * (0.55 + 0.9 * ue) * (1 - ue) ** 0.7 + 0.1 * ew
+    for side, nm in ((1, "left_ear"), (-1, "right_ear")):
+        root = head_c - 0.28 * hl * d + 0.6 * hr * hup + np.array([side * 0.45 * hr, 0, 0])
+        e = np.array([side * np.sin(spread), 0, 0]) + np.cos(spread) * hup - 0.3 * d
+        e /= np.linalg.norm(e)
+        ec = _along(root, root + el * e, S["ear"])
+        va, fa = loft(ec, 0.22 * wid + 0.004, wid, ref=d, tip1=ec[-1] + 0.12 * el * e)
+        B.add(nm, va, fa, P["c_body"] * 0.85)
+
+    # tail: from the top of the rump, backward and curving down; the end pole is the tail tip
+    tail_root = np.array([0.0, yb + 0.5 * bh, -0.47 * bl])
+    ut = np.linspace(0, 1, S["tail"])
+    tl = P["tail_len"]
+    for bend in P["tail_bend"] * np.linspace(1, 0, 6):  # less bend if the tail would reach the ground
+        head_ang = P["tail_lift"] - bend * ut
+        step = np.stack([np.zeros_like(ut), np.sin(head_ang), -np.cos(head_ang)], 1) * (tl / (S["tail"] - 1))
+        tail_c = tail_root + np.concatenate([[[0, 0, 0]], np.cumsum(step[:-1], 0)])
+        if tail_c[:, 1].min() > 0.35 * ll:
+            break
+    trad = P["tail_r"] * (1 - 0.6 * ut) * (1 + P["tail_bush"] * np.sin(np.pi * (0.15 + 0.7 * ut)))
+    tdir = tail_c[-1] - tail_c[-2]
+    vt, ft = loft(tail_c, trad, trad, ref=X, tip1=tail_c[-1] + tdir / np.linalg.norm(tdir) * 0.6 * trad[-1])
+    B.add("tail", vt, ft, P["c_body"] * 0.9, param=np.concatenate([[0], ut.repeat(RING), [1]]))
+
+    # legs: upper (forearm / gaskin) to the knee / hock, lower (cannon) to the fetlock, then the hoof / paw;
+    # rest angles (forward swing of each segment from vertical): front nearly straight, back hock behind the hip
+    hh = 1.3 * lr  # hoof height
+    rest_ang = {True: (0.05, -0.1), False: (-0.32, 0.44)}
+    paw = P["paw"]
+    for nm, side, front in LEGS:
+        au, al = rest_ang[front]
+        seg = (ll - hh) / (np.cos(au) + np.cos(au + al))
+        pivot = np.array([side * 0.5 * bw, ll, (0.3 if front else -0.33) * bl])
+        knee = pivot + seg * _down(au)
+        ankle = knee + seg * _down(au + al)
+        # thigh / shoulder bulk from inside the body, slimming to the knee
+        w_top = (1 - np.linspace(0, 1, S["upper"] - 2)) ** 1.6
+        r_up = 0.85 * lr + ((0.36 if front else 0.44) * bh - 0.85 * lr) * w_top
+        vu, fu = _capsule(pivot - 0.3 * bh * _down(au), knee, r_up, 0.9)
+        vl, fl = _capsule(knee, ankle, np.linspace(0.8 * lr, 0.66 * lr, S["lower"] - 2), 0.9)
+        uo = np.linspace(0, 1, S["hoof"])
+        foot_r = 0.75 * lr * (1 + 0.15 * uo)
+        hoof_c = np.stack([np.full_like(uo, ankle[0]), ankle[1] + 0.3 * hh - (1.05 * hh) * uo,
+                           ankle[2] + paw * 0.6 * foot_r * uo**2], 1)  # fmt: skip
+        toe = np.array([ankle[0], 0.0, hoof_c[-1, 2] + 0.3 * paw * foot_r[-1]])
+        vo, fo = loft(hoof_c, foot_r, foot_r * (1 + 0.3 * paw), ref=X, tip1=toe)
+        w_up = np.concatenate([[0], np.linspace(0, 1, S["upper"]).repeat(RING), [1]])[:, None] ** 1.5  # darker down
+        B.add(nm + "_upper", vu, fu, (1 - w_up) * P["c_body"] + w_up * (0.5 * P["c_body"] + 0.5 * P["c_leg"]))
+        B.add(nm + "_lower", vl, fl, P["c_leg"])
+        B.add(nm + "_hoof", vo, fo, P["c_hoof"] if paw < 0.5 else P["c_leg"] * 0.7)
+        pivots[nm] = (pivot, knee, front)
+
+    verts, faces, colors, part, param, names = B.build()
+    off = B.offset
+    pid = {n: i for i, n in enumerate(names)}
+
+    # patches on the coat (rest pose, body / neck / head / upper legs)
+    coat = np.isin(part, [pid[n] for n in ("body", "neck", "head")] + [pid[n + "_upper"] for n, _, _ in LEGS])
+    for zf, ang, rad in P["patches"]:
+        c = np.array([0.8 * bw * np.cos(ang), yb + 0.8 * bh * np.sin(ang), zf * bl])
+        w = np.clip((rad * bl - np.linalg.norm(verts - c, axis=1)) / (0.03 * bl), 0, 1)[:, None] * coat[:, None]
+        colors = (1 - w) * colors + w * P["c_patch"]
+
+    # keypoints, chosen structurally (indices do not depend on the seed)
+    q = RING // 4  # body ring vertex k: 0 up, 2q down; tail (ref x, tangent backward): 3q up
+    nb = S["body"]
+    kp = {
+        "nose": off["snout"] + len(vs) - 1,  # tip pole
+        "left_eye": off["left_eye"] + len(ve) - 1,  # outer poles
+        "right_eye": off["right_eye"] + len(ve) - 1,
+        "left_ear": off["left_ear"] + len(va) - 1,  # tip poles
+        "right_ear": off["right_ear"] + len(va) - 1,
+        "withers": off["body"] + ring_index(round(0.78 * (nb - 1)), 0),  # top of the back above the shoulders
+        "chest": off["body"] + ring_index(nb - 2, 2 * q),  # brisket: low front of the barrel
+        "belly": off["body"] + ring_index(nb // 2, 2 * q),
+        "tail_base": off["tail"] + ring_index(1, 3 * q),
+        "tail_tip": off["tail"] + len(vt) - 1,
+        **{f"{nm}_foot": off[nm + "_hoof"] + len(vo) - 1 for nm, _, _ in LEGS},  # toe poles, on the ground
+    }
+
+    head_mask = np.isin(part, [pid[n] for n in ("head", "snout", "left_eye", "right_eye", "left_ear", "right_ear")])
+    neck_mask, tail_mask = part == pid["neck"], part == pid["tail"]
+    leg_masks = [(part == pid[nm + "_upper"], np.isin(part, [pid[nm + "_lower"], pid[nm + "_hoof"]]), *pivots[nm],
+                  0.0 if (side > 0) == front else np.pi) for nm, side, front in LEGS]  # fmt: skip
+    rest = verts.astype(np.float64)
+    stride, flex_amp, nod, sway = P["stride"], P["knee_flex"], P["nod"], P["tail_sway"]
+    bob = 0.9 * ll * (1 - np.cos(stride))
+    axis = np.array([0.0, yb, 0.0])
+    nf = int(num_frames)
+
+    def swing(p, pivot, a):  # rotate so that a segment hanging down swings forward (+z) by a
+        return _rotate(p, pivot, "x", -a)
+
+    def pose(t: float) -> np.ndarray:
+        ph = 2 * np.pi * (t / nf)
+        v = rest.copy()
+        for m_up, m_low, pivot, knee, front, offset in leg_masks:
+            psi = ph + offset
+            flex = flex_amp * max(0.0, np.cos(psi)) ** 2  # the swing phase (leg moving forward) folds the joint
+            a_up = stride * np.sin(psi) + (0.35 if front else -0.1) * flex
+            a_low = -flex if front else 0.8 * flex  # knee: the hoof trails; hock: the cannon folds forward
+            v[m_up] = swing(rest[m_up], pivot, a_up)
+            v[m_low] = swing(swing(rest[m_low], knee, a_low), pivot, a_up)
+        w = param[neck_mask]
+        a_nod = nod * np.sin(2 * ph + 0.6)
+        v[neck_mask] = _rotate(rest[neck_mask], neck_base, "x", a_nod * w)
+        v[head_mask] = _rotate(rest[head_mask], neck_base, "x", a_nod)
+        wt = param[tail_mask]
+        v[tail_mask] = _rotate(_rotate(rest[tail_mask], tail_root, "y", sway * np.sin(ph) * wt), tail_root, "x",
+                               0.1 * sway * np.sin(2 * ph) * wt)  # fmt: skip
+        v = _rotate(v, axis, "z", 0.03 * np.sin(ph))  # roll
+        v[:, 1] -= bob * np.sin(ph) ** 2  # lowest with the stance legs at the ends of their swing
+        return v.astype(np.float32)
+
+    return _finish("quadruped", seed, P, kp, part, names, rest, faces, colors, nf, pose)
+
+
+#: Builders of the procedural assets by kind (``registry.PROCEDURAL``).
+BUILDERS = {"bird": procedural_bird, "quadruped": procedural_quadruped}

@@ -9,18 +9,24 @@ folders under the data root, and the rotation into the project frame (+y up, hea
     quaternius/  quaternius_animals/<Name>.glb  glTF skin+clips    quadruped    identity (Blender export, head +z)
     cow          cow_mesh/cow.obj               trimesh, UV tex    quadruped    180 deg about y (Spot looks toward -z)
     bunny        stanford_bunny_35947.ply       trimesh            other        +90 deg about y (nose toward -x)
-    procedural/  (none: built in code)          procedural         bird         built in the project frame
+    procedural/  (none: built in code)          procedural         bird/quad.   built in the project frame
+
+The procedural assets (:data:`PROCEDURAL`) are ``procedural/bird`` (category "bird", topology
+``procedural_bird``) and ``procedural/quadruped`` (category "quadruped", topology
+``procedural_quadruped``: a walking quadruped, dog / pig to horse / deer proportions).
 
 Procedural seeds: ``procedural/bird@N`` (N a non-negative decimal integer) is the procedural
 bird of seed N, a different identity (proportions, colours, flap amplitude) with the same
-topology, so the ``procedural_bird`` keypoints of ``keypoints.json`` apply to every seed.
+topology, so the ``procedural_bird`` keypoints of ``keypoints.json`` apply to every seed; the
+same holds for ``procedural/quadruped@N`` and ``procedural_quadruped``.
 ``procedural/bird`` without a suffix is seed 0 (or the ``seed=`` keyword of :func:`load_asset`).
 Seed 0 (:data:`DEMO_SEED`) is reserved for ``vmr demo``, which renders "the embedded procedural
 bird with a seed no training collection used": training collections use
-:data:`TRAINING_SEEDS` (1..8, the ``procedural_birds`` group of
+:data:`TRAINING_SEEDS` (1..8, the ``procedural_birds`` and ``procedural_quadrupeds`` groups of
 :func:`vmr.data.collection.asset_groups`) or other seeds >= 1. ``--assets`` also accepts a
 range, ``procedural/bird@1..8`` (both ends included; see :func:`expand_seed_range`). A held-out
-seed is named by its bare name with the suffix (``--hold-out bird@3``).
+seed is named by its bare name with the suffix (``--hold-out bird@3``, ``--hold-out quadruped@3``:
+the bird and the quadruped of one seed are different identities).
 
 Raw units are kept (ro_me: ~10-300 units, Quaternius: ~5 units, cow: ~2, bunny: ~0.15);
 call :func:`vmr.data.assets.normalize` for a unit-radius, centred copy.
@@ -61,13 +67,13 @@ RO_ME_OWN = {
 }
 GLB = {"Flamingo": ("bird", "glb_flamingo", "linear"), "Horse": ("quadruped", "glb_horse", "srgb")}
 QUATERNIUS = ("Cow", "Deer", "Fox", "Horse", "Wolf")
-PROCEDURAL = ("bird",)
+PROCEDURAL = ("bird", "quadruped")
 
 #: ``procedural/bird@7``: the separator between a procedural asset's name and its seed.
 SEED_SEPARATOR = "@"
 #: The procedural bird seed ``vmr demo`` renders; training collections leave it out.
 DEMO_SEED = 0
-#: The procedural bird seeds of the ``procedural_birds`` training group (distinct identities).
+#: The procedural seeds of the ``procedural_birds`` / ``procedural_quadrupeds`` training groups (distinct identities).
 TRAINING_SEEDS = tuple(range(1, 9))
 
 #: Rotation into the project frame, per family (None = identity). See the module docstring.
@@ -176,7 +182,7 @@ def expand_seed_range(name: str) -> list[str]:
 
 def list_assets(data_root: str | Path | None = None, available_only: bool = True) -> list[str]:
     """Names ``load_asset`` accepts (procedural assets once, without a seed suffix; every
-    ``procedural/bird@N`` is accepted too).
+    ``procedural/bird@N`` / ``procedural/quadruped@N`` is accepted too).
 
     Args:
         data_root: data folder (default as :func:`resolve_data_root`).
@@ -210,8 +216,8 @@ def load_asset(name_or_path: str | Path, data_root: str | Path | None = None, **
 
     Args:
         name_or_path: e.g. "ro_me/flamingo", "glb/Horse", "quaternius/Fox", "quaternius/Fox/Gallop",
-            "cow", "bunny", "procedural/bird", "procedural/bird@7" (seed 7); or a path to a .json / .glb /
-            .obj / .ply file.
+            "cow", "bunny", "procedural/bird", "procedural/bird@7" (seed 7), "procedural/quadruped@3"; or a
+            path to a .json / .glb / .obj / .ply file.
         data_root: data folder (default: $VMR_DATA, else ../shared/data next to the repo).
         **kwargs: passed to the loader: ``clip`` (quaternius, default "Walk"), ``animation`` (glb),
             ``seed`` / ``num_frames`` (procedural; ``seed`` may instead be the name's ``@N``).
@@ -238,7 +244,7 @@ def load_asset(name_or_path: str | Path, data_root: str | Path | None = None, **
             if kwargs.get("seed", seed) != seed:
                 raise ValueError(f"asset {name_or_path!r} names seed {seed} but seed={kwargs['seed']!r} was passed")
             kwargs["seed"] = seed
-        mesh = procedural.procedural_bird(**kwargs)
+        mesh = procedural.BUILDERS[e["stem"]](**kwargs)
         mesh.meta["asset"] = procedural_name(e["stem"], mesh.meta["seed"])
         return mesh
     if seed is not None:
