@@ -3,6 +3,7 @@ side (the animal's left side, so the head points to the image's left) and the re
 front, with keypoints.
 
     python scripts/procedural_sheet.py --kind quadruped --seeds 1..8 --out docs/procedural_quadrupeds.png
+    python scripts/procedural_sheet.py --kind wader --seeds 1..8 --out docs/procedural_waders.png
 
 Rendered with the data code's fast renderer (``vmr.data.render_fast``) at one scale for every
 seed (the ground at the same height), so proportions compare across seeds. Keypoint dots: red the
@@ -50,8 +51,10 @@ def main(argv=None) -> int:
     lo, sep, hi = a.seeds.partition("..")
     seeds = list(range(int(lo), int(hi) + 1)) if sep else [int(s) for s in a.seeds.split(",")]
     tile, fov, dist = a.tile, 20.0, 6.0
-    centre = np.array([0.0, 0.85, -0.1])
-    views = [("rest, side", None, 90.0), ("mid-stride, side", a.frames / 8, 90.0), ("rest, front", None, 0.0)]
+    # quadrupeds stand on y = 0 (one ground line for every seed); birds fly around the origin
+    centre = np.array([0.0, 0.85, -0.1]) if a.kind == "quadruped" else np.array([0.0, -0.1, 0.0])
+    motion = "mid-stride" if a.kind == "quadruped" else "mid-flap"
+    views = [("rest, side", None, 90.0), (f"{motion}, side", a.frames / 8, 90.0), ("rest, front", None, 0.0)]
     sheet = Image.new("RGB", (len(seeds) * tile, len(views) * (tile + 14) + 4), "white")
     draw = ImageDraw.Draw(sheet)
     for c, seed in enumerate(seeds):
@@ -64,7 +67,7 @@ def main(argv=None) -> int:
             y = r * (tile + 14)
             sheet.paste(img, (c * tile, y))
             text = f"seed {seed}: {label}"
-            if r == 0 and "leg_len" in P:
+            if r == 0 and a.kind == "quadruped":
                 text += f", legs {P['leg_len'] / P['body_len']:.2f}"
             draw.text((c * tile + 3, y + tile + 1), text, fill=(0, 0, 0))
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

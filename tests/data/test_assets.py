@@ -60,7 +60,7 @@ def test_procedural_bird_without_shared_data(tmp_path, monkeypatch):
     assert m.category == "bird" and m.topology == "procedural_bird"
     _check_common(m, frames=(6, 12))
     assert m.vertex_colors is not None and m.vertex_colors.shape == m.vertices.shape
-    assert list_assets(tmp_path / "nothing_here") == ["procedural/bird", "procedural/quadruped"]
+    assert list_assets(tmp_path / "nothing_here") == ["procedural/bird", "procedural/quadruped", "procedural/wader"]
     with pytest.raises(FileNotFoundError, match="VMR_DATA"):
         load_asset("ro_me/eagle", data_root=tmp_path / "nothing_here")
     with pytest.raises(KeyError, match="known"):

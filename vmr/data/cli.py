@@ -173,7 +173,8 @@ def add_data_commands(subparsers) -> argparse.ArgumentParser:
     c = sub.add_parser("collection", help="render a single-view image collection with masks + keypoints")
     c.add_argument("--assets", required=True,
                    help="comma-separated asset names or groups (ro_me_birds, ro_me_quadrupeds, quaternius, "
-                        "procedural_birds = procedural/bird@1..8, procedural_quadrupeds = procedural/quadruped@1..8). "
+                        "procedural_birds = procedural/bird@1..8, procedural_quadrupeds = procedural/quadruped@1..8, "
+                        "procedural_waders = procedural/wader@1..8: long-necked, long-legged birds). "
                         "procedural/bird@N (procedural/quadruped@N) is the procedural bird (quadruped) of seed N "
                         "(a range: procedural/bird@1..8); seed 0 (procedural/bird) is reserved for vmr demo")
     c.add_argument("--n", type=int, default=64, help="number of samples (default 64)")

@@ -135,6 +135,7 @@ def asset_groups() -> dict[str, list[str]]:
     eight identities of one topology; seed 0 (``registry.DEMO_SEED``) is left for ``vmr demo``.
     "procedural_quadrupeds" is the procedural quadruped of the same seeds (bare names
     ``quadruped@N``, so ``--hold-out quadruped@3`` holds out one of them and no bird).
+    "procedural_waders" is the procedural bird's wader build of the same seeds (``wader@N``).
     """
     from vmr.data import registry as reg
 
@@ -144,6 +145,7 @@ def asset_groups() -> dict[str, list[str]]:
         "quaternius": [f"quaternius/{n}" for n in reg.QUATERNIUS],
         "procedural_birds": [reg.procedural_name("bird", s) for s in reg.TRAINING_SEEDS],
         "procedural_quadrupeds": [reg.procedural_name("quadruped", s) for s in reg.TRAINING_SEEDS],
+        "procedural_waders": [reg.procedural_name("wader", s) for s in reg.TRAINING_SEEDS],
     }
 
 

@@ -148,11 +148,13 @@ def _add_eye(B: _Builder, name: str, centre, r: float, side: int, n: int, color)
     return ve
 
 
-def _finish(kind: str, seed: int, P: dict, kp: dict, part, names, rest, faces, colors, nf: int, pose):
-    """The AnimatedMesh of a procedural animal (category ``kind``, topology ``procedural_<kind>``)."""
+def _finish(kind: str, seed: int, P: dict, kp: dict, part, names, rest, faces, colors, nf: int, pose,
+            name: str | None = None):
+    """The AnimatedMesh of a procedural animal (category ``kind``, topology ``procedural_<kind>``,
+    named ``procedural_<name or kind>_<seed>``)."""
     meta = {"seed": seed, "keypoints": {k: int(i) for k, i in kp.items()}, "part": part, "part_names": names,
             "params": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in P.items()}}  # fmt: skip
-    return finish_mesh("procedural", "procedural", rest, faces, name=f"procedural_{kind}_{seed}", category=kind,
+    return finish_mesh("procedural", "procedural", rest, faces, name=f"procedural_{name or kind}_{seed}", category=kind,
                        topology=f"procedural_{kind}", num_frames=nf, frame_fn=pose,
                        vertex_colors=colors.astype(np.float32), fps=24.0, meta=meta)  # fmt: skip
 
@@ -194,16 +196,46 @@ def _bird_parts(rng: np.random.Generator):
     return p
 
 
+def _wader_parts(rng: np.random.Generator) -> dict:
+    """What makes a bird a wader in flight (flamingo, heron, stork, crane): a long neck held forward
+    and sagging a little, long legs trailing behind the tail, broad wings, a beak that may bend down;
+    plumage white, pink, grey or pied, legs pink, red, black or yellow. Drawn after
+    :func:`_bird_parts`, so the proportions it does not set stay those of the same seed's draw."""
+    p = dict(
+        neck_len=rng.uniform(0.3, 0.55),
+        neck_rise=rng.uniform(0.05, 0.35),
+        neck_sag=rng.uniform(0.0, 0.12),
+        leg_len=rng.uniform(0.35, 0.65),
+        beak_len=rng.uniform(0.12, 0.3),
+        beak_droop=rng.uniform(0.0, 0.45),
+        span=rng.uniform(0.75, 1.1),
+        head_r=rng.uniform(0.07, 0.1),
+        head_turn=rng.uniform(0.1, 0.25),
+    )
+    plumage = ((0.0, 0.0, 0.93), (0.97, 0.45, 0.95), (0.6, 0.06, 0.62), (0.08, 0.1, 0.88))
+    h, sat, val = plumage[int(rng.integers(len(plumage)))]
+    p["c_body"] = _hsv(h, sat * rng.uniform(0.7, 1.2), val * rng.uniform(0.9, 1.0))
+    p["c_belly"] = p["c_body"]
+    p["c_head"] = p["c_body"]
+    p["c_wing"] = p["c_body"] * rng.uniform(0.85, 1.0) if rng.uniform() < 0.5 else _hsv(0.0, 0.0, rng.uniform(0.05, 0.2))
+    p["c_beak"] = _hsv(rng.uniform(0.0, 0.14), rng.uniform(0.3, 0.9), rng.uniform(0.2, 0.95))
+    legs = ((0.97, 0.5, 0.85), (0.0, 0.8, 0.7), (0.0, 0.0, 0.12), (0.13, 0.8, 0.85))
+    p["c_leg"] = _hsv(*legs[int(rng.integers(len(legs)))])
+    return p
+
+
 BIRD_SEGMENTS = dict(body=14, neck=5, head=10, beak=6, wing=12, tail=7, leg=5, foot=5, eye=5)
 
 
-def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
+def procedural_bird(seed: int = 0, num_frames: int = 48, wader: bool = False) -> AnimatedMesh:
     """A parametric articulated bird: ellipsoid body, neck, head, beak, eyes, fan tail, two
     wings that flap (bending more toward the tips), a head that turns, legs and feet.
 
     Args:
         seed: random proportions and colours (the topology is the same for every seed).
         num_frames: frames of one flap / head-turn cycle (loops).
+        wader: the long-necked, long-legged build of :func:`_wader_parts` (``procedural/wader@N``),
+            the same topology and keypoint vertices as the other birds.
 
     Returns:
         AnimatedMesh(category="bird", topology="procedural_bird") with per-vertex colours,
@@ -213,6 +245,8 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     _check_num_frames(num_frames)
     rng = np.random.default_rng(seed)
     P = _bird_parts(rng)
+    if wader:
+        P.update(_wader_parts(rng))
     S = BIRD_SEGMENTS
     bl, bw, bh = P["body_len"], P["body_w"], P["body_h"]
     B = _Builder()
@@ -228,11 +262,19 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
 
     # neck and head
     neck_base = np.array([0.0, 0.35 * bh, 0.36 * bl])
-    head_c = neck_base + np.array([0.0, P["neck_len"] + 0.35 * P["head_r"], 0.06 + 0.5 * P["neck_len"]])
     un = np.linspace(0, 1, S["neck"])
-    neck_c = neck_base[None] * (1 - un[:, None]) + head_c[None] * un[:, None]
-    rn = (0.55 * bw) * (1 - un) + 0.7 * P["head_r"] * un
-    vn, fn = loft(neck_c, rn, rn, ref=(0, 0, 1))
+    if wader:  # held forward, sagging; ring vertex 2q (-A) stays the back of the neck with A down
+        head_c = neck_base + np.array([0.0, P["neck_rise"] * P["neck_len"] + 0.2 * P["head_r"], 0.06 + P["neck_len"]])
+        neck_c = neck_base[None] * (1 - un[:, None]) + head_c[None] * un[:, None]
+        neck_c[:, 1] -= P["neck_sag"] * np.sin(np.pi * un)
+        rn = (0.4 * bw) * (1 - un) + 0.5 * P["head_r"] * un
+        neck_ref = (0, -1, 0)
+    else:
+        head_c = neck_base + np.array([0.0, P["neck_len"] + 0.35 * P["head_r"], 0.06 + 0.5 * P["neck_len"]])
+        neck_c = neck_base[None] * (1 - un[:, None]) + head_c[None] * un[:, None]
+        rn = (0.55 * bw) * (1 - un) + 0.7 * P["head_r"] * un
+        neck_ref = (0, 0, 1)
+    vn, fn = loft(neck_c, rn, rn, ref=neck_ref)
     B.add("neck", vn, fn, P["c_head"] * 0.6 + P["c_body"] * 0.4, param=np.concatenate([[0], un.repeat(RING), [1]]))
 
     hr = P["head_r"]
@@ -287,12 +329,13 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     for side, nm in ((1, "left"), (-1, "right")):
         hip = np.array([side * 0.35 * bw, -0.55 * bh, -0.05 * bl])
         ul = np.linspace(0, 1, S["leg"])
-        lc = hip + np.stack([np.zeros_like(ul), -P["leg_len"] * ul, -0.4 * P["leg_len"] * ul], 1)
-        vl, fl = loft(lc, 0.018 + 0.012 * (1 - ul), 0.018 + 0.012 * (1 - ul), ref=(0, 0, 1))
+        down, back, toe = (0.3, 0.95, -1.0) if wader else (1.0, 0.4, 1.0)  # a wader's legs trail, toes back
+        lc = hip + np.stack([np.zeros_like(ul), -down * P["leg_len"] * ul, -back * P["leg_len"] * ul], 1)
+        vl, fl = loft(lc, 0.018 + 0.012 * (1 - ul), 0.018 + 0.012 * (1 - ul), ref=(0, 0, 1) if not wader else (0, 1, 0))
         B.add(nm + "_leg", vl, fl, P["c_leg"])
         ankle = lc[-1]
         uf = np.linspace(0, 1, S["foot"])
-        fc = ankle + np.stack([np.zeros_like(uf), -0.01 * uf, 0.09 * uf + 0.0 * uf], 1) - np.array([0, 0, 0.02])
+        fc = ankle + np.stack([np.zeros_like(uf), -0.01 * uf, toe * 0.09 * uf], 1) - np.array([0, 0, toe * 0.02])
         rf = 0.022 * np.sin(np.pi * (0.1 + 0.8 * uf)) + 0.004
         vf, ff = loft(fc, 0.6 * rf, 1.4 * rf, ref=(0, 1, 0))
         B.add(nm + "_foot", vf, ff, P["c_leg"] * 0.8)
@@ -351,7 +394,13 @@ def procedural_bird(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
         v[:, 1] -= 0.04 * np.sin(ph)  # body bobs opposite to the wings
         return v.astype(np.float32)
 
-    return _finish("bird", seed, P, kp, part, names, rest, faces, colors, nf, pose)
+    return _finish("bird", seed, P, kp, part, names, rest, faces, colors, nf, pose, name="wader" if wader else None)
+
+
+def procedural_wader(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
+    """The procedural bird's wader build (:func:`procedural_bird` with ``wader=True``): category
+    "bird", topology "procedural_bird", so the bird keypoint table serves it."""
+    return procedural_bird(seed, num_frames, wader=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -652,4 +701,4 @@ def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
 
 
 #: Builders of the procedural assets by kind (``registry.PROCEDURAL``).
-BUILDERS = {"bird": procedural_bird, "quadruped": procedural_quadruped}
+BUILDERS = {"bird": procedural_bird, "quadruped": procedural_quadruped, "wader": procedural_wader}

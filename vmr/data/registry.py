@@ -13,7 +13,9 @@ folders under the data root, and the rotation into the project frame (+y up, hea
 
 The procedural assets (:data:`PROCEDURAL`) are ``procedural/bird`` (category "bird", topology
 ``procedural_bird``) and ``procedural/quadruped`` (category "quadruped", topology
-``procedural_quadruped``: a walking quadruped, dog / pig to horse / deer proportions).
+``procedural_quadruped``: a walking quadruped, dog / pig to horse / deer proportions) and
+``procedural/wader`` (category "bird", topology ``procedural_bird``: the bird's long-necked,
+long-legged build in flight, flamingo / heron / stork proportions).
 
 Procedural seeds: ``procedural/bird@N`` (N a non-negative decimal integer) is the procedural
 bird of seed N, a different identity (proportions, colours, flap amplitude) with the same
@@ -67,7 +69,10 @@ RO_ME_OWN = {
 }
 GLB = {"Flamingo": ("bird", "glb_flamingo", "linear"), "Horse": ("quadruped", "glb_horse", "srgb")}
 QUATERNIUS = ("Cow", "Deer", "Fox", "Horse", "Wolf")
-PROCEDURAL = ("bird", "quadruped")
+#: Procedural kinds -> (category, topology); a wader is a bird build with the bird's topology.
+PROCEDURAL_KINDS = {"bird": ("bird", "procedural_bird"), "quadruped": ("quadruped", "procedural_quadruped"),
+                    "wader": ("bird", "procedural_bird")}  # fmt: skip
+PROCEDURAL = tuple(PROCEDURAL_KINDS)
 
 #: ``procedural/bird@7``: the separator between a procedural asset's name and its seed.
 SEED_SEPARATOR = "@"
@@ -131,9 +136,9 @@ def _catalogue() -> dict[str, dict]:
         family="bunny",
         stem="bunny",
     )
-    for n in PROCEDURAL:
+    for n, (category, topology) in PROCEDURAL_KINDS.items():
         cat[f"procedural/{n}"] = dict(
-            path=None, loader="procedural", category=n, topology=f"procedural_{n}", family="procedural", stem=n
+            path=None, loader="procedural", category=category, topology=topology, family="procedural", stem=n
         )
     return cat
 
