@@ -18,9 +18,10 @@ def test_configs_exist():
 def test_config_loads(path):
     raw = json.loads(path.read_text())
     cfg = TrainConfig.from_dict(raw)
+    as_json = cfg.to_dict()  # tuples (uv_size, lr_steps) as the file's lists
     for key, value in raw.items():
         got = getattr(cfg, key)
         if isinstance(value, dict):
             assert {k: getattr(got, k) for k in value} == value, key
         else:
-            assert got == value, key
+            assert as_json[key] == value, key
