@@ -47,7 +47,8 @@ def test_train_help_shows_the_training_defaults_once(capsys):
     assert exc.value.code == 0
     cfg = TrainConfig()
     for flag, field in (("--stage1-steps", "stage1_steps"), ("--lr", "lr"), ("--renderer", "renderer")):
-        text = out.split(flag, 2)[-1]  # the option's help follows its second mention (the first is the usage)
+        text = out.split(flag + " ", 2)[-1]  # the help follows the second mention (the first is the usage); the
+        # space keeps --lr from matching --lr-steps
         assert text.split("--", 1)[0].count("default") == 1, (flag, text[:120])
         assert f"(default {getattr(cfg, field)!r})" in text.split("--", 1)[0]
     assert "(default: None)" not in out
