@@ -51,8 +51,8 @@ step_install() {
 
 assets() {
     case "$CATEGORY" in
-        bird) echo "ro_me_birds,procedural_birds" ;;
-        quadruped) echo "ro_me_quadrupeds,quaternius" ;;
+        bird) echo "ro_me_birds,procedural_birds,procedural_waders" ;;
+        quadruped) echo "ro_me_quadrupeds,quaternius,procedural_quadrupeds" ;;
         *) echo "unknown CATEGORY=$CATEGORY" >&2; return 1 ;;
     esac
 }

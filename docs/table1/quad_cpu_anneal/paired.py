@@ -15,6 +15,9 @@ for group in ("held_out", "seen"):
             for x, y in rows
             if (x[key] is not None and y[key] is not None)
         ]
+        if len(d) < 2:
+            print(f"{group:8s} {key:8s} n={len(d)}: too few images scored by both for a standard error")
+            continue
         m = sum(d) / len(d)
         se = math.sqrt(sum((v - m) ** 2 for v in d) / (len(d) - 1) / len(d))
         wins = sum(v < 0 for v in d) if key == "chamfer" else sum(v > 0 for v in d)
