@@ -20,3 +20,6 @@ W=$(ls -d /work/q18/bdata/part* /work/q19/wdata/part* | paste -sd, -)
 python $B/fork_ckpt.py /work/q18/bird_bgp /work/q19/bw $C data=$W
 DATA=$W bash $B/run_ft.sh /work/q19/bw 10500 &
 wait
+# started at the session's end, to be resumed (run_stage2.sh resumes when OUT has a checkpoint): stage 2 from pq23 and bw
+# bash $H/../run_stage2_kpvert.sh /work/q19/pq_s2 /work/q19/pq23/stage1.model.pt "/work/q17/data/part* /work/q19/pdata/part*" 2000
+# bash $H/../run_stage2_kpvert.sh /work/q19/bw_s2 /work/q19/bw/stage1.model.pt "/work/q18/bdata/part* /work/q19/wdata/part*" 2000
