@@ -82,6 +82,21 @@ def ring_index(i: int, k: int, ring: int = RING) -> int:
     return 1 + i * ring + (k % ring)
 
 
+def ring_values(values, pole0=None, pole1=None, ring: int = RING) -> np.ndarray:
+    """Per-vertex values of a :func:`loft` from its (N, ...) per-ring ``values``: (N * ring + 2, ...),
+    in the loft's vertex order; the poles take the end rings' values unless ``pole0`` / ``pole1`` is given."""
+    v = np.asarray(values, dtype=np.float64)
+    p0 = v[:1] if pole0 is None else np.full((1,) + v.shape[1:], pole0, dtype=np.float64)
+    p1 = v[-1:] if pole1 is None else np.full((1,) + v.shape[1:], pole1, dtype=np.float64)
+    return np.concatenate([p0, v.repeat(ring, 0), p1])
+
+
+def _along(p0, p1, n: int) -> np.ndarray:
+    """(n, 3) points evenly spaced from ``p0`` to ``p1`` (both included)."""
+    u = np.linspace(0, 1, n)[:, None]
+    return np.asarray(p0, dtype=np.float64) * (1 - u) + np.asarray(p1, dtype=np.float64) * u
+
+
 class _Builder:
     """Accumulates parts: vertices, faces, colours, part label, a per-vertex scalar parameter."""
 
@@ -265,17 +280,17 @@ def procedural_bird(seed: int = 0, num_frames: int = 48, wader: bool = False) ->
     un = np.linspace(0, 1, S["neck"])
     if wader:  # held forward, sagging; ring vertex 2q (-A) stays the back of the neck with A down
         head_c = neck_base + np.array([0.0, P["neck_rise"] * P["neck_len"] + 0.2 * P["head_r"], 0.06 + P["neck_len"]])
-        neck_c = neck_base[None] * (1 - un[:, None]) + head_c[None] * un[:, None]
-        neck_c[:, 1] -= P["neck_sag"] * np.sin(np.pi * un)
         rn = (0.4 * bw) * (1 - un) + 0.5 * P["head_r"] * un
         neck_ref = (0, -1, 0)
     else:
         head_c = neck_base + np.array([0.0, P["neck_len"] + 0.35 * P["head_r"], 0.06 + 0.5 * P["neck_len"]])
-        neck_c = neck_base[None] * (1 - un[:, None]) + head_c[None] * un[:, None]
         rn = (0.55 * bw) * (1 - un) + 0.7 * P["head_r"] * un
         neck_ref = (0, 0, 1)
+    neck_c = _along(neck_base, head_c, S["neck"])
+    if wader:
+        neck_c[:, 1] -= P["neck_sag"] * np.sin(np.pi * un)
     vn, fn = loft(neck_c, rn, rn, ref=neck_ref)
-    B.add("neck", vn, fn, P["c_head"] * 0.6 + P["c_body"] * 0.4, param=np.concatenate([[0], un.repeat(RING), [1]]))
+    B.add("neck", vn, fn, P["c_head"] * 0.6 + P["c_body"] * 0.4, param=ring_values(un, 0, 1))
 
     hr = P["head_r"]
     uh = np.linspace(0, 1, S["head"])
@@ -309,7 +324,7 @@ def procedural_bird(seed: int = 0, num_frames: int = 48, wader: bool = False) ->
         th = 0.022 + 0.025 * (1 - uw)
         tip = cl[-1] + np.array([side * 0.06 * span, 0.0, -0.06 * chord])
         vw, fw = loft(cl, th, cw, ref=(0, 1, 0), tip0=sh - np.array([side * 0.05, 0, 0]), tip1=tip)
-        s_par = np.concatenate([[0.0], uw.repeat(RING), [1.08]])
+        s_par = ring_values(uw, 0.0, 1.08)
         shade = (0.85 + 0.15 * (1 - s_par))[:, None]
         tipdark = np.clip((s_par - 0.7) / 0.3, 0, 1)[:, None] * 0.45
         col = P["c_wing"] * shade * (1 - tipdark)
@@ -479,11 +494,6 @@ QUADRUPED_SEGMENTS = dict(body=16, neck=6, head=10, snout=6, ear=6, eye=5, tail=
 LEGS = (("left_front", 1, True), ("right_front", -1, True), ("left_back", 1, False), ("right_back", -1, False))
 
 
-def _along(p0, p1, n: int) -> np.ndarray:
-    u = np.linspace(0, 1, n)[:, None]
-    return np.asarray(p0, dtype=np.float64) * (1 - u) + np.asarray(p1, dtype=np.float64) * u
-
-
 def _capsule(p0, p1, r, aspect: float = 1.0, ref=(1.0, 0.0, 0.0)):
     """A :func:`loft` from ``p0`` to ``p1`` with radii ``r`` (N - 2 rings, evenly spaced) and round
     ends: one more ring half a radius beyond each end and the poles a radius beyond, so segments
@@ -534,9 +544,8 @@ def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     body_c = np.stack([np.zeros_like(u), yb - 0.1 * bh * chest + 0.05 * bh * np.sin(np.pi * u), (u - 0.5) * bl], 1)
     ra_body = bh * end * (0.92 + 0.22 * chest)
     vb, fb = loft(body_c, ra_body, bw * end * (0.94 + 0.08 * chest), ref=(0, 1, 0))
-    ring_c = np.concatenate([body_c[:1], body_c.repeat(RING, 0), body_c[-1:]])
-    ring_r = np.concatenate([ra_body[:1], ra_body.repeat(RING), ra_body[-1:]])
-    belly = np.clip((ring_c[:, 1] - vb[:, 1]) / np.maximum(ring_r, 1e-6) * 1.6 - 0.5, 0, 1)[:, None]
+    depth = (ring_values(body_c)[:, 1] - vb[:, 1]) / np.maximum(ring_values(ra_body), 1e-6)  # 1 at the ring's bottom
+    belly = np.clip(depth * 1.6 - 0.5, 0, 1)[:, None]
     B.add("body", vb, fb, (1 - belly) * P["c_body"] + belly * P["c_belly"])
 
     # neck: from the top of the chest, raised by neck_angle
@@ -549,10 +558,8 @@ def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     neck_c = _along(neck_base, poll, S["neck"]) + np.outer(0.06 * P["neck_len"] * np.sin(np.pi * un), nup)
     rn = 0.52 * bh * (1 - un) ** 1.3 + 0.8 * hr * (1 - (1 - un) ** 1.3)
     vn, fn = loft(neck_c, 0.85 * rn, rn, ref=X)
-    throat = np.clip(((vn - np.concatenate([neck_c[:1], neck_c.repeat(RING, 0), neck_c[-1:]])) @ -nup) / rn.max()
-                     * 1.5 - 0.3, 0, 1)[:, None]  # fmt: skip
-    B.add("neck", vn, fn, (1 - throat) * P["c_body"] + throat * P["c_belly"],
-          param=np.concatenate([[0], un.repeat(RING), [1]]))  # fmt: skip
+    throat = np.clip(((vn - ring_values(neck_c)) @ -nup) / rn.max() * 1.5 - 0.3, 0, 1)[:, None]
+    B.add("neck", vn, fn, (1 - throat) * P["c_body"] + throat * P["c_belly"], param=ring_values(un, 0, 1))
 
     # head: an egg along d (forward, pitched down), behind it the poll on the neck top
     ph_ = P["head_pitch"]
@@ -572,7 +579,7 @@ def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     sprof = 1 - 0.2 * us - 0.4 * np.clip((us - 0.7) / 0.3, 0, 1) ** 2
     nose = s1 + d * 0.3 * sr * sprof[-1]
     vs, fs = loft(_along(s0, s1, S["snout"]), 0.85 * sr * sprof, sr * sprof, ref=X, tip1=nose)
-    tipw = np.clip((np.concatenate([[0], us.repeat(RING), [1.2]]) - 0.6) / 0.4, 0, 1)[:, None] ** 2
+    tipw = np.clip((ring_values(us, 0, 1.2) - 0.6) / 0.4, 0, 1)[:, None] ** 2
     B.add("snout", vs, fs, (1 - tipw) * P["c_body"] + tipw * P["c_nose"])
 
     # eyes: on the head sides, forward and up
@@ -605,7 +612,7 @@ def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
     trad = P["tail_r"] * (1 - 0.6 * ut) * (1 + P["tail_bush"] * np.sin(np.pi * (0.15 + 0.7 * ut)))
     tdir = tail_c[-1] - tail_c[-2]
     vt, ft = loft(tail_c, trad, trad, ref=X, tip1=tail_c[-1] + tdir / np.linalg.norm(tdir) * 0.6 * trad[-1])
-    B.add("tail", vt, ft, P["c_body"] * 0.9, param=np.concatenate([[0], ut.repeat(RING), [1]]))
+    B.add("tail", vt, ft, P["c_body"] * 0.9, param=ring_values(ut, 0, 1))
 
     # legs: upper (forearm / gaskin) to the knee / hock, lower (cannon) to the fetlock, then the hoof / paw;
     # rest angles (forward swing of each segment from vertical): front nearly straight, back hock behind the hip
@@ -629,7 +636,7 @@ def procedural_quadruped(seed: int = 0, num_frames: int = 48) -> AnimatedMesh:
                            ankle[2] + paw * 0.6 * foot_r * uo**2], 1)  # fmt: skip
         toe = np.array([ankle[0], 0.0, hoof_c[-1, 2] + 0.3 * paw * foot_r[-1]])
         vo, fo = loft(hoof_c, foot_r, foot_r * (1 + 0.3 * paw), ref=X, tip1=toe)
-        w_up = np.concatenate([[0], np.linspace(0, 1, S["upper"]).repeat(RING), [1]])[:, None] ** 1.5  # darker down
+        w_up = ring_values(np.linspace(0, 1, S["upper"]), 0, 1)[:, None] ** 1.5  # darker down
         B.add(nm + "_upper", vu, fu, (1 - w_up) * P["c_body"] + w_up * (0.5 * P["c_body"] + 0.5 * P["c_leg"]))
         B.add(nm + "_lower", vl, fl, P["c_leg"])
         B.add(nm + "_hoof", vo, fo, P["c_hoof"] if paw < 0.5 else P["c_leg"] * 0.7)
