@@ -24,7 +24,7 @@ same holds for ``procedural/quadruped@N`` and ``procedural_quadruped``.
 ``procedural/bird`` without a suffix is seed 0 (or the ``seed=`` keyword of :func:`load_asset`).
 Seed 0 (:data:`DEMO_SEED`) is reserved for ``vmr demo``, which renders "the embedded procedural
 bird with a seed no training collection used": training collections use
-:data:`TRAINING_SEEDS` (1..8, the ``procedural_birds`` and ``procedural_quadrupeds`` groups of
+:data:`TRAINING_SEEDS` (1..8, the ``procedural_birds``, ``procedural_quadrupeds`` and ``procedural_waders`` groups of
 :func:`vmr.data.collection.asset_groups`) or other seeds >= 1. ``--assets`` also accepts a
 range, ``procedural/bird@1..8`` (both ends included; see :func:`expand_seed_range`). A held-out
 seed is named by its bare name with the suffix (``--hold-out bird@3``, ``--hold-out quadruped@3``:
@@ -78,7 +78,7 @@ PROCEDURAL = tuple(PROCEDURAL_KINDS)
 SEED_SEPARATOR = "@"
 #: The procedural bird seed ``vmr demo`` renders; training collections leave it out.
 DEMO_SEED = 0
-#: The procedural seeds of the ``procedural_birds`` / ``procedural_quadrupeds`` training groups (distinct identities).
+#: The procedural seeds of the ``procedural_birds`` / ``_quadrupeds`` / ``_waders`` training groups (distinct identities).
 TRAINING_SEEDS = tuple(range(1, 9))
 
 #: Rotation into the project frame, per family (None = identity). See the module docstring.
