@@ -291,3 +291,15 @@ def test_warnings_print_as_one_line_and_the_format_is_restored(capsys, monkeypat
     assert rc == 0 and lines[0] == "vmr info: warning: frame 3 skipped", err
     assert "x.py:1: DeprecationWarning: old API" in lines[1]  # other categories keep Python's format
     assert warnings.formatwarning is before
+
+
+def test_train_restart_mistakes(capsys, tmp_path):
+    """--restart-ramp without --restart-from, and a restart file that is missing, each one line."""
+    data = tmp_path / "data"
+    data.mkdir()
+    rc, _, err = run(capsys, "train", "--data", str(data), "--out", str(tmp_path / "o"), "--restart-ramp", "10")
+    assert_one_line_error(rc, err, "--restart-ramp", "--restart-from")
+    rc, _, err = run(capsys, "train", "--data", str(data), "--out", str(tmp_path / "o"), "--restart-from",
+                     str(tmp_path / "w.pt"))  # fmt: skip
+    assert_one_line_error(rc, err, "--restart-from", "w.pt", "no such model file")
+    assert not (tmp_path / "o").exists()

@@ -82,7 +82,9 @@ data_list() {
 
 step_train() {
     local run=${RUN:-$CATEGORY} resume="" config=""
-    [ -f "$WORK/train_$run/stage1.ckpt.pt" ] && resume="--resume"
+    compgen -G "$WORK/train_$run/stage*.ckpt.pt" > /dev/null && resume="--resume"
+    # RESTART_FROM: fp16 weights of a lost run (e.g. .devcarry/x.pt) the first chunk continues with a fresh Adam
+    [ -z "$resume" ] && [ -n "${RESTART_FROM:-}" ] && resume="--restart-from $RESTART_FROM"
     [ -n "${CONFIG:-}" ] && config="--config configs/train/$CONFIG.json"
     export OMP_NUM_THREADS=${OMP_NUM_THREADS:-4}
     # SIGINT: the trainer saves a checkpoint before it exits (SIGTERM would not)
@@ -189,7 +191,7 @@ step_packvariants() {
         d=${d%/}
         for s in stage2 stage1; do
             if [ -f "$d/$s.ckpt.pt" ] && { [ ! -f "$d/$s.model.pt" ] || [ "$d/$s.ckpt.pt" -nt "$d/$s.model.pt" ]; }; then
-                python3 -c "import sys; from vmr.model.io import load_model, save_model; m = load_model(sys.argv[1]); save_model(sys.argv[2], m, dict(m.meta, note='from checkpoint'))" \
+                python3 -c "import sys; from vmr.model.io import export_weights; export_weights(*sys.argv[1:])" \
                     "$d/$s.ckpt.pt" "$d/$s.model.pt"
             fi
             if [ -f "$d/$s.model.pt" ]; then

@@ -367,3 +367,64 @@ def test_bad_settings_fail_before_anything_is_written(tiny_collection, tmp_path,
     with pytest.raises((ValueError, FileNotFoundError), match=error):
         T.train(tiny_config(tiny_collection, **kw), tmp_path / "out", stages=stages, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_restart_from_exported_weights_continues_with_a_fresh_adam(tiny_collection, tmp_path):
+    """A run whose checkpoint is lost continues from its exported fp16 weights: from the step they reached,
+    the rate ramped up after a fresh Adam (log.csv), the result close to (not equal to) the uninterrupted
+    run's, and its own chunks resume bit for bit; wrong stage, a checkpoint in OUT, other settings and
+    --resume are refused."""
+    import csv
+
+    from vmr.model.io import export_weights, load_model
+
+    cfg = tiny_config(tiny_collection, stage1_steps=6, stage2_steps=0, lr=1e-3)
+
+    def stop_at(n):
+        def cb(stage, step, logged):
+            if step == n:
+                raise KeyboardInterrupt
+        return cb
+
+    with pytest.raises(T.TrainingInterrupted):
+        T.train(cfg, tmp_path / "lost", stages=("stage1",), progress=False, callback=stop_at(2))
+    weights = export_weights(tmp_path / "lost" / "stage1.ckpt.pt", tmp_path / "w.pt")
+    assert load_model(weights).meta["step"] == 2 and load_model(weights).meta["stage"] == "stage1"
+
+    summary = T.train(cfg, tmp_path / "restarted", stages=("stage1",), progress=False, restart_from=weights,
+                      restart_ramp=2)  # fmt: skip
+    assert summary["restart"] == {"from": str(weights), "step": 2, "ramp": 2}
+    with open(tmp_path / "restarted" / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert min(int(r["step"]) for r in rows if r["key"] == "total") > 2  # no step before the restart's is run
+    # the rate of the update from step 2 is half the rate, from step 3 on the full rate
+    rates = {int(r["step"]): float(r["value"]) for r in rows if r["key"] == "lr"}
+    assert rates[6] == pytest.approx(1e-3)
+    assert T.restart_factor({"step": 2, "ramp": 2}, 2) == 0.5 and T.restart_factor({"step": 2, "ramp": 2}, 3) == 1.0
+    assert T.restart_factor(None, 0) == 1.0 and T.restart_factor({"step": 2, "ramp": 2}, 1) == 1.0
+
+    # the restarted run's own checkpoints carry the restart: stopped and resumed, it ends where it ends
+    with pytest.raises(T.TrainingInterrupted):
+        T.train(cfg, tmp_path / "chunks", stages=("stage1",), progress=False, restart_from=weights, restart_ramp=2,
+                callback=stop_at(3))  # fmt: skip
+    T.train(cfg, tmp_path / "chunks", stages=("stage1",), progress=False, resume=True)
+    T.train(cfg, tmp_path / "full", stages=("stage1",), progress=False)
+    a, b, full = (_params(load_model(tmp_path / d / "stage1.model.pt")) for d in ("restarted", "chunks", "full"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], full[k]) for k in a if a[k].is_floating_point())
+
+    with pytest.raises(ValueError, match="--resume"):
+        T.train(cfg, tmp_path / "restarted", stages=("stage1",), progress=False, restart_from=weights)
+    with pytest.raises(ValueError, match="starts with stage2"):
+        T.train(cfg, tmp_path / "s2", stages=("stage2",), progress=False, restart_from=weights)
+    with pytest.raises(ValueError, match="texels_per_side"):
+        T.train(dataclasses.replace(cfg, texels_per_side=3), tmp_path / "bad", stages=("stage1",), progress=False,
+                restart_from=weights)  # fmt: skip
+    with pytest.raises(ValueError, match="past the run's 1 stage1 steps"):
+        T.train(dataclasses.replace(cfg, stage1_steps=1), tmp_path / "bad", stages=("stage1",), progress=False,
+                restart_from=weights)  # fmt: skip
+    with pytest.raises(ValueError, match="not with --resume"):
+        T.train(cfg, tmp_path / "bad", stages=("stage1",), progress=False, restart_from=weights, resume=True)
+    with pytest.raises(FileNotFoundError, match="no such model file"):
+        T.train(cfg, tmp_path / "bad", stages=("stage1",), progress=False, restart_from=tmp_path / "none.pt")
+    assert not (tmp_path / "bad").exists()

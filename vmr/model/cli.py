@@ -73,6 +73,12 @@ def add_train_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--stages", default=None, help="stages to run, comma-separated (default: the whole chain, "
                     "stage1,stage2; stage1 with --supervision self)")
     sp.add_argument("--resume", action="store_true", help="continue from OUT's checkpoints")
+    sp.add_argument("--restart-from", default=None, metavar="FILE",
+                    help="continue the weights of a model file or checkpoint (fp16 weights exported from a lost "
+                         "run) from the stage and step they reached, with a fresh Adam state; later chunks "
+                         "of the run use --resume")  # fmt: skip
+    sp.add_argument("--restart-ramp", type=int, default=None, metavar="N",
+                    help="after --restart-from, ramp the rate up over N steps (default 200)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, (kind, text) in _TRAIN_FLAGS.items():
         sp.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None,
@@ -103,7 +109,11 @@ def cmd_train(args) -> int:
 
     cfg = train_config_from_args(args)
     stages = None if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    summary = train(cfg, args.out, stages=stages, resume=args.resume, progress=not args.quiet)
+    restart = {} if args.restart_ramp is None else {"restart_ramp": args.restart_ramp}
+    if args.restart_ramp is not None and args.restart_from is None:
+        raise ValueError("--restart-ramp: only with --restart-from")
+    summary = train(cfg, args.out, stages=stages, resume=args.resume, progress=not args.quiet,
+                    restart_from=args.restart_from, **restart)  # fmt: skip
     print(json.dumps(summary["stages"], indent=2))
     print(f"outputs in {args.out}: " + ", ".join(sorted(p.name for p in Path(args.out).iterdir())))
     return 0

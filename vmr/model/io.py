@@ -38,3 +38,10 @@ def load_model(path, device="cpu") -> CategoryModel:
     else:
         raise ValueError(f"{path}: neither a vmr model file nor a training checkpoint (keys: {sorted(data)[:8]})")
     return model.to(device).eval()
+
+
+def export_weights(src, dst) -> Path:
+    """An fp16 model file of a training checkpoint ``src`` (or a model file), recording the stage and step
+    its weights reached (``meta["stage"]``, ``meta["step"]``), so ``vmr train --restart-from`` continues it."""
+    model = load_model(src)
+    return save_model(dst, model, dict(model.meta, exported_from=str(src)))

@@ -394,6 +394,13 @@ def stage2_start_model(cfg: TrainConfig, out: Path, device) -> CategoryModel:
 
     path = stage2_start_path(cfg, out)
     model = load_model(path, device)
+    check_network_settings(model, cfg, path)
+    return model
+
+
+def check_network_settings(model: CategoryModel, cfg: TrainConfig, path) -> None:
+    """ValueError naming each network setting (encoder, norm, uv_size, texels_per_side, stem_pool) in which
+    the model loaded from ``path`` differs from ``cfg``."""
     have = {"encoder": model.config.encoder, "norm": model.config.norm, "uv_size": tuple(model.config.uv_size),
             "texels_per_side": model.texels_per_side, "stem_pool": model.config.stem_pool}  # fmt: skip
     want = {"encoder": cfg.encoder, "norm": cfg.norm, "uv_size": tuple(cfg.uv_size),
@@ -401,7 +408,6 @@ def stage2_start_model(cfg: TrainConfig, out: Path, device) -> CategoryModel:
     differ = {k: (have[k], want[k]) for k in have if have[k] != want[k]}
     if differ:
         raise ValueError(f"{path}: its network settings differ from the run's (model, run): {differ}")
-    return model
 
 
 @torch.no_grad()
@@ -576,6 +582,17 @@ def scheduled_lr(cfg: TrainConfig, stage: str, step: int, total: int) -> float:
     return stage_lr(cfg, stage) * factor
 
 
+def restart_factor(restart: dict | None, step: int) -> float:
+    """The rate factor of the update from ``step`` in a run restarted from weights (``restart``: {"step": k,
+    "ramp": n}, see :func:`restart_state`): (step - k + 1) / n for the n updates from step k, 1 after (and
+    without a restart). A fresh Adam's first updates move every weight by about the full rate whatever its
+    gradient, so the restarted run ramps the rate up while the moments fill."""
+    if not restart:
+        return 1.0
+    done = step - int(restart["step"])
+    return 1.0 if done < 0 else min(1.0, (done + 1) / int(restart["ramp"]))
+
+
 def make_optimizer(model: CategoryModel, cfg: TrainConfig, stage: str = "stage1") -> torch.optim.Adam:
     """Adam over every parameter: :func:`stage_lr`, but ``cfg.template_lr`` for a learned template."""
     lr = stage_lr(cfg, stage)
@@ -595,9 +612,12 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
     objective = Objective(cfg.objective, model, ctx.train.size, device)
     optimizer = make_optimizer(model, cfg, stage)
     step = 0
+    restart = None
     if resume is not None:
-        optimizer.load_state_dict(resume["optimizer"])
+        if resume.get("optimizer") is not None:  # None: restarted from weights, a fresh Adam
+            optimizer.load_state_dict(resume["optimizer"])
         step = int(resume["step"])
+        restart = resume.get("restart")
     phases = stage_phases(cfg, stage)
     total = phases[-1].end if phases else 0
     plan = BatchPlan(len(ctx.train), cfg.batch_size, cfg.seed, STAGES.index(stage), cfg.flip_prob)
@@ -612,7 +632,7 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
         model.template_half.requires_grad_(False)
 
     def save() -> Path:  # the loop's current step and epochs (read when called)
-        extra = {"keypoint_map_epoch": last_map_epoch, "template_epoch": last_template_epoch}
+        extra = {"keypoint_map_epoch": last_map_epoch, "template_epoch": last_template_epoch, "restart": restart}
         return _checkpoint(ctx, stage, step, model, optimizer, extra)
     with interrupt_guard() as guard:
         try:
@@ -652,8 +672,11 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                     loss, logged = combine_losses(terms, phase.weights)
                     if not math.isfinite(logged["total"]):
                         raise FloatingPointError(f"{stage} step {step}: loss is {logged['total']} ({logged})")
-                    rate = scheduled_lr(cfg, stage, step, total)
+                    ramp = restart_factor(restart, step)
+                    rate = scheduled_lr(cfg, stage, step, total) * ramp
                     optimizer.param_groups[0]["lr"] = rate  # group 0 is the network (make_optimizer)
+                    if len(optimizer.param_groups) > 1:  # group 1: the learned template
+                        optimizer.param_groups[1]["lr"] = cfg.template_lr * ramp
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     optimizer.step()
@@ -712,6 +735,65 @@ def _resume_state(ctx: Context, stage: str) -> dict | None:
     return state
 
 
+RESTART_RAMP = 200
+
+
+def weights_step(meta: dict, path) -> tuple[str, int]:
+    """(stage, step) that the weights loaded from ``path`` reached: a checkpoint's stage and step, an
+    exported checkpoint's (:func:`vmr.model.io.export_weights`) or a stage's final model file's stage and
+    step count; ValueError when the file records neither."""
+    stage = meta.get("stage")
+    step = meta.get("step", meta.get("steps"))
+    if stage not in STAGES or step is None:
+        raise ValueError(f"{path}: the file records no training stage and step (meta {dict(meta)}); restart from a "
+                         f"training checkpoint, a stage's model file or one written by vmr.model.io.export_weights")
+    return stage, int(step)
+
+
+def check_restart(cfg: TrainConfig, path, stages, out: Path, ramp: int = RESTART_RAMP) -> tuple[str, int, CategoryModel]:
+    """(stage, step, model) of a restart from the weights in ``path`` (a model file or checkpoint), checked
+    before anything is read or written: the file records its stage and step (:func:`weights_step`), the
+    stage is the first of ``stages``, ``out`` holds no checkpoint of it, the network settings equal
+    ``cfg``'s and the step is within the stage's steps."""
+    from .io import load_model
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--restart-from {str(path)!r}: no such model file or checkpoint")
+    if isinstance(ramp, bool) or not isinstance(ramp, int) or ramp < 1:
+        raise ValueError(f"restart ramp {ramp!r}: expected a positive number of steps")
+    model = load_model(path)
+    stage, step = weights_step(model.meta, path)
+    if stage != stages[0]:
+        raise ValueError(f"{path}: weights of {stage}, but the run starts with {stages[0]}: restart with "
+                         f"--stages {','.join(STAGES[STAGES.index(stage):])}")  # fmt: skip
+    if (out / f"{stage}.ckpt.pt").exists():
+        raise ValueError(f"{out / f'{stage}.ckpt.pt'} exists: continue it with --resume, or restart into another --out")
+    check_network_settings(model, cfg, path)
+    total = getattr(cfg, f"{stage}_steps")
+    if step > total:
+        raise ValueError(f"{path}: {stage} weights at step {step}, past the run's {total} {stage} steps "
+                         f"(--{stage}-steps)")  # fmt: skip
+    return stage, step, model
+
+
+def restart_state(cfg: TrainConfig, path, model: CategoryModel, step: int, start: dict, images: ImageSet,
+                  ramp: int = RESTART_RAMP) -> dict:  # fmt: skip
+    """The state that continues ``model`` (the weights :func:`check_restart` loaded from ``path``) from
+    ``step`` as a resume continues a checkpoint, but with a fresh Adam state and the rate ramped up over
+    ``ramp`` updates (:func:`restart_factor`): for a run whose checkpoint (with the optimiser state) is
+    lost and whose fp16 weights survive. The run differs from the uninterrupted one.
+    Concretely, state = {"step": step, "model_description", "model": the weights in float32,
+    "optimizer": None, "start": ``start``, "restart": {"from": str(path), "step": step, "ramp": ramp}}."""
+    want = len(images.keypoint_names) if cfg.supervision == "keypoints" else None
+    have = int(model.keypoint_vertices.numel())
+    if want is not None and have != want:
+        raise ValueError(f"{path}: weights with {have} keypoints, the collection has {want} ({images.category})")
+    return {"step": step, "model_description": model.describe(), "model": model.state_dict(), "optimizer": None,
+            "start": start, "keypoint_map_epoch": None, "template_epoch": None,
+            "restart": {"from": str(path), "step": step, "ramp": ramp}}  # fmt: skip
+
+
 def _run_and_record(ctx: Context, stage: str, model: CategoryModel, state: dict | None, summary: dict) -> CategoryModel:
     """Train ``stage``, write ``OUT/{stage}.model.pt`` (rank 0) and put its validation and time in ``summary``."""
     from .io import save_model
@@ -748,7 +830,7 @@ def distributed_setup(device: str) -> tuple[int, int, torch.device]:
 
 
 def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bool = True,
-          callback=None) -> dict:  # fmt: skip
+          callback=None, restart_from=None, restart_ramp: int = RESTART_RAMP) -> dict:  # fmt: skip
     """Run ``stages`` of the chain into ``out``; returns a summary (also ``out/summary.json``).
 
     ``stages``: None for the supervision's whole chain (("stage1", "stage2") with keypoints,
@@ -758,6 +840,9 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
     :func:`vmr.model.io.load_model`), ``out/log.csv``, ``out/tensorboard/``, ``out/summary.json``.
     Under ``torchrun`` each rank takes an equal share of every global batch and rank 0 writes.
     ``callback(stage, step, logged)`` runs after every optimiser step (progress hooks, tests).
+    ``restart_from``: a model file or checkpoint whose weights the first of ``stages`` continues from the
+    step they reached, with a fresh Adam state (:func:`restart_state`; not with ``resume``: the run's
+    checkpoints carry the restart on, so later chunks resume exactly).
     """
     rank, world, device = distributed_setup(cfg.device)
     if cfg.batch_size % world:
@@ -781,7 +866,12 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
                          f"alone (--stages stage2), not {tuple(stages)}")
     if cfg.init_model and not Path(cfg.init_model).is_file():
         raise FileNotFoundError(f"TrainConfig.init_model={cfg.init_model!r}: no such model file")
-    if tuple(stages) == ("stage2",) and not resume:
+    if restart_from is not None and (resume or cfg.init_model):
+        raise ValueError("--restart-from starts the run from its weights: not with --resume (which continues OUT's "
+                         "checkpoints) or --init-model")  # fmt: skip
+    if restart_from is not None:
+        restart = check_restart(cfg, restart_from, tuple(stages), out, restart_ramp)
+    elif tuple(stages) == ("stage2",) and not resume:
         stage2_start_path(cfg, out)
     # the network's settings are checked (ModelConfig's rules) before anything is read or written
     ModelConfig(encoder=cfg.encoder, norm=cfg.norm, num_bases=cfg.num_bases, uv_size=tuple(cfg.uv_size),
@@ -805,7 +895,15 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
     start.setdefault("image_size", train_set.size)
     ctx = Context(cfg, out, device, train_set, val_set, start, progress, rank, world, Logger(out, rank == 0),
                   callback)  # fmt: skip
+    if restart_from is not None:
+        stage, step, weights = restart
+        states[stage] = restart_state(cfg, restart_from, weights, step, start, train_set, restart_ramp)
+        if rank == 0 and progress:
+            print(f"{stage}: restarting from {restart_from} at step {states[stage]['step']} with a fresh Adam state "
+                  f"(rate ramped up over {restart_ramp} steps)")  # fmt: skip
     summary = {"config": cfg.to_dict(), "sfm_residual": start["residual"], "stages": {}}
+    if restart_from is not None:
+        summary["restart"] = states[stage]["restart"]
     model = None
     try:
         if "stage1" in stages:
