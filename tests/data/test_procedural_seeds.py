@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vmr.data import procedural
 from vmr.data import registry as reg
 from vmr.data.assets import normalize
 from vmr.data.collection import CollectionConfig, expand_assets, is_held_out, write_collection
@@ -88,3 +89,13 @@ def test_collection_of_the_group_renders(tmp_path):
     ds = RenderedCollection(tmp_path / "coll", split="all")
     masks = [ds[i]["mask"] for i in range(len(ds))]
     assert len(masks) == 4 and all(float(np.asarray(m).mean()) > 0.05 for m in masks)
+
+
+@pytest.mark.parametrize("kind", sorted(set(reg.PROCEDURAL_KINDS) | set(procedural.BUILDERS)))
+def test_every_procedural_kind_has_a_builder_category_and_topology(kind):
+    """The two tables of procedural kinds (the registry's category and topology, the module's builders)
+    name the same kinds, and each kind's mesh carries the registry's category and topology."""
+    assert kind in reg.PROCEDURAL_KINDS and kind in procedural.BUILDERS
+    category, topology = reg.PROCEDURAL_KINDS[kind]
+    mesh = reg.load_asset(f"procedural/{kind}@1")
+    assert mesh.topology == topology and mesh.category == category
