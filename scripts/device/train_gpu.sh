@@ -87,7 +87,7 @@ step_train() {
     [ -z "$resume" ] && [ -n "${RESTART_FROM:-}" ] && resume="--restart-from $RESTART_FROM"
     [ -n "${CONFIG:-}" ] && config="--config configs/train/$CONFIG.json"
     export OMP_NUM_THREADS=${OMP_NUM_THREADS:-4}
-    # SIGINT: the trainer saves a checkpoint before it exits (SIGTERM would not)
+    # at the limit SIGINT: the trainer saves a checkpoint and exits (as it does on SIGTERM); -k 30 kills one stuck mid-step
     timeout -s INT -k 30 "${TRAIN_TIMEOUT:-480}" python3 -m vmr train --data "$(data_list)" --out "$WORK/train_$run" --device "${DEVICE:-cuda}" \
         --renderer "${RENDERER:-drjit}" --batch-size "${BATCH:-16}" --stage1-steps "${STAGE1:-4000}" \
         --stage2-steps "${STAGE2:-4000}" --uv-size "${UV:-64,128}" --texels-per-side "${R:-4}" $config \

@@ -64,7 +64,7 @@ _TRAIN_FLAGS = {
 
 
 def add_train_arguments(sp: argparse.ArgumentParser) -> None:
-    from .train import TrainConfig
+    from .train import RESTART_RAMP, TrainConfig
 
     defaults = TrainConfig()
     sp.add_argument("--data", required=True, help="training collection folder (vmr data collection)")
@@ -78,7 +78,7 @@ def add_train_arguments(sp: argparse.ArgumentParser) -> None:
                          "run) from the stage and step they reached, with a fresh Adam state; later chunks "
                          "of the run use --resume")  # fmt: skip
     sp.add_argument("--restart-ramp", type=int, default=None, metavar="N",
-                    help="after --restart-from, ramp the rate up over N steps (default 200)")
+                    help=f"after --restart-from, ramp the rate up over N steps (default {RESTART_RAMP})")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     for name, (kind, text) in _TRAIN_FLAGS.items():
         sp.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, default=None,
@@ -105,15 +105,15 @@ def train_config_from_args(args):
 
 
 def cmd_train(args) -> int:
-    from .train import train
+    from .train import RESTART_RAMP, train
 
     cfg = train_config_from_args(args)
     stages = None if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    restart = {} if args.restart_ramp is None else {"restart_ramp": args.restart_ramp}
     if args.restart_ramp is not None and args.restart_from is None:
         raise ValueError("--restart-ramp: only with --restart-from")
+    ramp = RESTART_RAMP if args.restart_ramp is None else args.restart_ramp
     summary = train(cfg, args.out, stages=stages, resume=args.resume, progress=not args.quiet,
-                    restart_from=args.restart_from, **restart)  # fmt: skip
+                    restart_from=args.restart_from, restart_ramp=ramp)  # fmt: skip
     print(json.dumps(summary["stages"], indent=2))
     print(f"outputs in {args.out}: " + ", ".join(sorted(p.name for p in Path(args.out).iterdir())))
     return 0
