@@ -217,6 +217,7 @@ def test_lr_steps_apply_in_training_and_resume_exactly(tiny_collection, tmp_path
     with open(tmp_path / "full" / "log.csv") as f:
         logged = {int(r["step"]): float(r["value"]) for r in csv.DictReader(f) if r["key"] == "lr"}
     assert logged[1] == pytest.approx(1e-3) and logged[4] == pytest.approx(1e-4)
+    assert (tmp_path / "full" / "curves.png").stat().st_size > 0  # drawn at the validation of the last step
     T.train(dataclasses.replace(cfg, lr_steps=()), tmp_path / "flat", stages=("stage1",), progress=False)
 
     def stop_at_drop(stage, step, logged):

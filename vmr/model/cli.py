@@ -1,4 +1,4 @@
-"""Command-line entry points of the reconstruction model: ``vmr train``, ``vmr predict``, ``vmr evaluate``."""
+"""Command-line entry points of the reconstruction model: ``vmr train``, ``vmr curves``, ``vmr predict``, ``vmr evaluate``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import argparse
 import dataclasses
 import json
 from pathlib import Path
+
+from vmr.runtime import positive_int
 
 
 def _uv_size(text: str) -> tuple[int, int]:
@@ -119,8 +121,24 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_curves(args) -> int:
+    from .curves import plot_curves
+
+    run = Path(args.run)
+    log = run / "log.csv" if run.is_dir() else run
+    png = Path(args.out) if args.out else log.with_name("curves.png")
+    print(f"wrote {plot_curves(log, png, window=args.window)}")
+    return 0
+
+
 def add_model_commands(sub) -> None:
-    """Register ``train`` on the ``vmr`` command's subparsers."""
+    """Register ``train`` and ``curves`` on the ``vmr`` command's subparsers."""
     sp = sub.add_parser("train", help="train the category reconstruction model (stage 1 -> bases -> stage 2)")
     add_train_arguments(sp)
     sp.set_defaults(func=cmd_train)
+
+    sp = sub.add_parser("curves", help="draw a training run's log.csv (loss terms, validation, learning rate) as a PNG")
+    sp.add_argument("run", help="a vmr train output folder, or its log.csv (a run still under way too)")
+    sp.add_argument("--out", default=None, help="PNG to write (default: curves.png beside the log)")
+    sp.add_argument("--window", type=positive_int, default=20, help="running mean over this many logged steps (1: none)")
+    sp.set_defaults(func=cmd_curves)

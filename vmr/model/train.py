@@ -42,6 +42,7 @@ import dataclasses
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,6 +54,7 @@ from vmr.checkpoint import RESUME_HINT, atomic_torch_save, check_config, interru
 from vmr.errors import Interrupted
 from vmr.io.jsonsafe import json_safe
 
+from .curves import plot_curves
 from .images import ImageSet, load_images
 from .losses import LossWeights, combine_losses
 from .model import CategoryModel, build_model
@@ -535,6 +537,17 @@ class Logger:
             for k, v in values.items():
                 self.tb.add_scalar(f"{stage}/{k}", v, step)
 
+    def plot(self) -> None:
+        """Draw the log so far into ``curves.png`` beside it (:func:`vmr.model.curves.plot_curves`); a figure
+        that fails is a warning, never the end of a training run."""
+        if not self.enabled:
+            return
+        try:
+            plot_curves(self.path, self.path.with_name("curves.png"))
+        except Exception as exc:  # noqa: BLE001 (matplotlib's errors are many; the CSV keeps every value)
+            warnings.warn(f"{self.path.with_name('curves.png')} not drawn ({type(exc).__name__}: {exc}); "
+                          f"`vmr curves {self.path.parent}` draws it later", stacklevel=2)  # fmt: skip
+
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
@@ -691,6 +704,7 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                         metrics = evaluate_images(model, objective, ctx.val, device, limit=cfg.val_images)
                         if ctx.logger is not None:
                             ctx.logger.log(stage, step, {f"val_{k}": v for k, v in metrics.items()})
+                            ctx.logger.plot()
                         if ctx.rank == 0 and ctx.progress:
                             tqdm.write(f"{stage} step {step}: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
                     if step % cfg.save_every == 0 or step == phase.end:
@@ -837,7 +851,8 @@ def train(cfg: TrainConfig, out, stages=None, resume: bool = False, progress: bo
     ("stage1",) self-supervised).
 
     Writes ``out/{stage}.ckpt.pt`` (full checkpoints), ``out/{stage}.model.pt`` (weights for
-    :func:`vmr.model.io.load_model`), ``out/log.csv``, ``out/tensorboard/``, ``out/summary.json``.
+    :func:`vmr.model.io.load_model`), ``out/log.csv``, ``out/curves.png`` (the log drawn at each
+    validation), ``out/tensorboard/``, ``out/summary.json``.
     Under ``torchrun`` each rank takes an equal share of every global batch and rank 0 writes.
     ``callback(stage, step, logged)`` runs after every optimiser step (progress hooks, tests).
     ``restart_from``: a model file or checkpoint whose weights the first of ``stages`` continues from the
