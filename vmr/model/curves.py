@@ -70,17 +70,14 @@ def phase_starts(log: dict[str, tuple[np.ndarray, np.ndarray]]) -> list[tuple[st
 
 def plot_curves(log_path, png_path, window: int = 20) -> Path:
     """Draw ``log_path`` (a ``log.csv``) into ``png_path``, written atomically; returns the PNG's path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend and open figures are left alone
 
     log = read_log(log_path)
     if not log:
         raise ValueError(f"{log_path}: the log has no rows yet")
     stages = list(log)
-    fig, axes = plt.subplots(3, len(stages), figsize=(6.5 * len(stages), 8.5), dpi=100, squeeze=False,
-                             sharex="col", gridspec_kw={"height_ratios": [3, 2, 1]})  # fmt: skip
+    fig = Figure(figsize=(6.5 * len(stages), 8.5), dpi=100)
+    axes = fig.subplots(3, len(stages), squeeze=False, sharex="col", gridspec_kw={"height_ratios": [3, 2, 1]})
     for col, stage in enumerate(stages):
         keys = log[stage]
         loss_ax, val_ax, lr_ax = axes[:, col]
@@ -115,6 +112,5 @@ def plot_curves(log_path, png_path, window: int = 20) -> Path:
     png_path = Path(png_path)
     tmp = png_path.with_name(png_path.name + ".tmp.png")
     fig.savefig(tmp)
-    plt.close(fig)
     os.replace(tmp, png_path)
     return png_path
