@@ -63,7 +63,7 @@ def test_cli_table_and_json(setup, capsys):
     assert len(res["images"]) == 6 and groups["all"]["chamfer_images"] == 3  # images 0, 2, 4
     assert [im["chamfer"] is not None for im in res["images"]] == [True, False] * 3
     for m in [*groups.values(), *res["assets"].values()]:
-        assert 0.0 <= m["iou"] <= 1.0
+        assert 0.0 <= m["iou"] <= 1.0 and 0.0 <= m["iou_hard"] <= 1.0
         assert m["pck"] is None or 0.0 <= m["pck"] <= 1.0
         if m["chamfer_images"]:
             assert m["chamfer_symmetric"] > 0 and m["chamfer_pred_to_gt"] > 0
@@ -113,7 +113,7 @@ def test_pck_rule_and_group_summary():
 
     def score(offsets, visible, iou, chamfer=None):
         proj = target + np.array([[d, 0.0] for d in offsets])
-        return ImageScore("x", "a", iou, proj, target, np.array(visible), side, chamfer)
+        return ImageScore("x", "a", iou, iou - 0.1, proj, target, np.array(visible), side, chamfer)
 
     scores = [score([0.049, 0.049, 0.0], [True, True, False], 0.5, {"pred_to_gt": 0.1, "gt_to_pred": 0.3,
                                                                    "symmetric": 0.2}),  # fmt: skip
@@ -122,6 +122,7 @@ def test_pck_rule_and_group_summary():
     assert m["pck"] == pytest.approx(0.75)
     assert m["pck_per_keypoint"] == {"k0": 1.0, "k1": 0.5, "k2": None}
     assert m["iou"] == pytest.approx(0.6) and m["images"] == 2
+    assert m["iou_hard"] == pytest.approx(0.5)
     assert m["chamfer_images"] == 1 and m["chamfer_symmetric"] == pytest.approx(0.2)
     assert scores[1].to_dict(0.1)["keypoints_correct"] == 1
 

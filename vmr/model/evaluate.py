@@ -11,7 +11,9 @@ Metrics (per image, then per group):
 
 - mask IoU: the model's soft silhouette (the training objective's renderer and sigma) above 0.5
   against the mask, |P & M| / |P | M| (:func:`vmr.eval.iou.mask_iou`); a group's value is the mean
-  over its images.
+  over its images. ``iou_hard``: the same with the mesh's hard silhouette (``dist_mode="hard"``: a pixel
+  is inside where its centre is inside a face). At 64 px the training sigma (1.6 px^2) grows the soft
+  silhouette by about a pixel all round, which on thin legs raises ``iou`` well above ``iou_hard``.
 - PCK@0.1: a visible keypoint is correct when its projection (the model's keypoints on the
   predicted mesh, :meth:`Objective.projected_keypoints`) lies within 0.1 x the longer side of
   the mask's bounding box (:func:`vmr.eval.keypoints.mask_box_side`); a group's value is the
@@ -42,6 +44,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+import renderers
 from renderers.auto import resolve
 from vmr.data import RenderedCollection
 from vmr.eval.chamfer import ChamferProtocol, chamfer_distance
@@ -97,6 +100,7 @@ class ImageScore:
     id: str
     asset: str
     iou: float
+    iou_hard: float
     projected: np.ndarray
     target: np.ndarray
     visible: np.ndarray
@@ -106,7 +110,8 @@ class ImageScore:
     def to_dict(self, alpha: float) -> dict:
         dist = np.linalg.norm(self.projected - self.target, axis=-1)
         correct = (dist < alpha * self.side) & self.visible
-        return {"id": self.id, "asset": self.asset, "iou": self.iou, "keypoints_visible": int(self.visible.sum()),
+        return {"id": self.id, "asset": self.asset, "iou": self.iou, "iou_hard": self.iou_hard,
+                "keypoints_visible": int(self.visible.sum()),
                 "keypoints_correct": int(correct.sum()), "chamfer": self.chamfer}  # fmt: skip
 
 
@@ -131,6 +136,8 @@ def score_batch(model: CategoryModel, objective: Objective, items: list[dict], c
     masks = torch.stack([it["mask"][0] for it in items]).to(dev)
     rec = reconstruct(model, images, config.zero_dv)
     ious = mask_iou(objective.silhouette(rec, model.faces), masks > 0.5).cpu().numpy()
+    hard = renderers.MeshRenderer(objective.renderer.settings.replace(dist_mode="hard"), renderer=objective.renderer_name)
+    ious_hard = mask_iou(hard.silhouette(rec.verts, model.faces, rec.camera), masks > 0.5).cpu().numpy()
     sides = mask_box_side(masks).cpu().numpy()
     kp = torch.stack([it["keypoints"] for it in items])  # (B, K, 3)
     has = torch.tensor([bool(it["has_keypoints"]) for it in items])
@@ -150,7 +157,7 @@ def score_batch(model: CategoryModel, objective: Objective, items: list[dict], c
         if chamfer_flags[b]:
             cd = chamfer_distance(rec.verts[b].cpu().numpy(), faces, it["gt_vertices"].numpy(), it["gt_faces"].numpy(),
                                   config.chamfer).to_dict()  # fmt: skip
-        out.append(ImageScore(str(it["id"]), str(it["gt_asset"]), float(ious[b]), proj[b].numpy(),
+        out.append(ImageScore(str(it["id"]), str(it["gt_asset"]), float(ious[b]), float(ious_hard[b]), proj[b].numpy(),
                               kp[b, :, :2].numpy(), visible[b].numpy(), float(sides[b]), cd))  # fmt: skip
     return out
 
@@ -160,9 +167,10 @@ def _nan_to_none(x: float) -> float | None:
 
 
 def summarize(scores: list[ImageScore], keypoint_names: list[str], alpha: float) -> dict:
-    """One group's metrics: {"images", "iou", "pck", "pck_per_keypoint" {name: fraction or None},
+    """One group's metrics: {"images", "iou", "iou_hard", "pck", "pck_per_keypoint" {name: fraction or None},
     "chamfer_images", "chamfer_pred_to_gt", "chamfer_gt_to_pred", "chamfer_symmetric"} (None where undefined)."""
-    out = {"images": len(scores), "iou": float(np.mean([s.iou for s in scores])) if scores else None}
+    out = {"images": len(scores), "iou": float(np.mean([s.iou for s in scores])) if scores else None,
+           "iou_hard": float(np.mean([s.iou_hard for s in scores])) if scores else None}
     k = scores[0].visible.shape[0] if scores else 0
     if k:
         frac, counts = pck_per_keypoint(np.stack([s.projected for s in scores]), np.stack([s.target for s in scores]),
