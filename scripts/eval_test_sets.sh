@@ -27,6 +27,8 @@ for s in sets:
             continue
         pck = nan if v["pck"] is None else v["pck"]  # None: a model without keypoints
         cd = v.get("chamfer_symmetric") or nan
-        row.append(f"{k} n={v['images']} iou={v['iou']:.3f} pck={pck:.3f} cd={cd:.3f}")
+        hard = v.get("iou_hard")  # absent from JSONs written before vmr evaluate reported it
+        hard = nan if hard is None else hard
+        row.append(f"{k} n={v['images']} iou={v['iou']:.3f} iou_hard={hard:.3f} pck={pck:.3f} cd={cd:.3f}")
     print(name, s, " | ".join(row))
 PY
