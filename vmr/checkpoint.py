@@ -1,6 +1,7 @@
 """Checkpoints of long jobs (``vmr fit``, the model trainer): atomic writes, clear reads, resume checks.
 
-- :func:`atomic_torch_save` / :func:`atomic_write_text`: write to a temporary file in the target's
+- :func:`atomic_torch_save` / :func:`atomic_write_text` / :func:`atomic_write` (any writer of a binary file
+  object): write to a temporary file in the target's
   folder, flush it to disk, then ``os.replace`` it over the target, so a reader (or a resumed run
   after a crash or Ctrl-C) sees the old file or the new one, never half of one.
 - :func:`load_checkpoint`: a missing file raises ``FileNotFoundError`` and an unreadable one
@@ -26,7 +27,7 @@ import torch
 from .errors import CheckpointError
 
 
-def _atomic_write(path, write) -> Path:
+def atomic_write(path, write) -> Path:
     """Call ``write(file object)`` on a temporary sibling of ``path``, fsync, then rename it to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -44,12 +45,12 @@ def _atomic_write(path, write) -> Path:
 
 def atomic_torch_save(obj, path) -> Path:
     """``torch.save(obj)`` to ``path`` atomically (see the module docstring); returns ``path``."""
-    return _atomic_write(path, lambda fh: torch.save(obj, fh))
+    return atomic_write(path, lambda fh: torch.save(obj, fh))
 
 
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically; returns ``path``."""
-    return _atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+    return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 RESUME_HINT = "delete it to start afresh"  # what a run that resumes from its own checkpoint tells the user

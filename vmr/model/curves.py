@@ -13,10 +13,11 @@ PCK, and the network's learning rate.
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 
 import numpy as np
+
+from vmr.checkpoint import atomic_write
 
 #: per-row keys that are not loss terms
 _NOT_TERMS = ("lr", "val_iou", "val_pck", "val_images", "template_update_max_move")
@@ -109,8 +110,4 @@ def plot_curves(log_path, png_path, window: int = 20) -> Path:
         lr_ax.set_ylabel("network lr")
         lr_ax.set_xlabel("step")
     fig.tight_layout()
-    png_path = Path(png_path)
-    tmp = png_path.with_name(png_path.name + ".tmp.png")
-    fig.savefig(tmp)
-    os.replace(tmp, png_path)
-    return png_path
+    return atomic_write(png_path, lambda fh: fig.savefig(fh, format="png"))
