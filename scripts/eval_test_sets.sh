@@ -1,5 +1,5 @@
 #!/bin/bash
-# Score a model on held-out test sets and print one line per set.
+# Score a model on held-out test sets and print one line per set, then the image-weighted means over the sets.
 # Usage: [TEST_SETS="..."] [CHAMFER_EVERY=K] [PREFIX=P] scripts/eval_test_sets.sh NAME MODEL OUTDIR
 #   TEST_SETS: folders under /work/exp (default the quadruped Table 1 sets "q997 q998 q999"; q997 and q998 hold
 #   600 images, q999 240); CHAMFER_EVERY: Chamfer on every K-th image (default 1000, and 4 on q999);
@@ -18,6 +18,14 @@ python3 - "$name" "$out/${prefix}_${name}" $(for set in $sets; do echo "${set#q}
 import json, sys
 name, stem, sets = sys.argv[1], sys.argv[2], sys.argv[3:]
 nan = float("nan")
+pooled = {}  # group -> metric -> (sum of value x images, images)
+
+
+def cell(v, k):
+    x = v.get(k)  # iou_hard is absent from JSONs written before vmr evaluate reported it
+    return nan if x is None else x  # pck None: a model without keypoints; chamfer None: not scored
+
+
 for s in sets:
     groups = json.load(open(f"{stem}_{s}.json"))["groups"]
     row = []
@@ -25,10 +33,13 @@ for s in sets:
         v = groups[k]
         if not v["images"]:  # a set of the held-out animal alone has no seen images
             continue
-        pck = nan if v["pck"] is None else v["pck"]  # None: a model without keypoints
-        cd = v.get("chamfer_symmetric") or nan
-        hard = v.get("iou_hard")  # absent from JSONs written before vmr evaluate reported it
-        hard = nan if hard is None else hard
-        row.append(f"{k} n={v['images']} iou={v['iou']:.3f} iou_hard={hard:.3f} pck={pck:.3f} cd={cd:.3f}")
+        row.append(f"{k} n={v['images']} iou_hard={cell(v, 'iou_hard'):.3f} iou_soft={v['iou']:.3f} "
+                   f"pck={cell(v, 'pck'):.3f} cd={cell(v, 'chamfer_symmetric'):.3f}")
+        for m in ("iou_hard", "iou", "pck"):
+            tot, n = pooled.setdefault(k, {}).get(m, (0.0, 0))
+            pooled[k][m] = (tot + cell(v, m) * v["images"], n + v["images"])
     print(name, s, " | ".join(row))
+row = [f"{k} n={p['iou'][1]} " + " ".join(f"{m if m != 'iou' else 'iou_soft'}={t / n:.3f}" for m, (t, n) in p.items())
+       for k, p in pooled.items()]
+print(name, "pooled", " | ".join(row))
 PY

@@ -17,8 +17,8 @@ from tests.adapt.synthetic import H, W, write_video
 from tests.model.tiny import TINY_IMAGE_SIZE, run_vmr, write_tiny_model
 from vmr.adapt.cli import add_adapt_command
 from vmr.data.crop import CropRecord
+from vmr.eval.iou import silhouette_masks
 from vmr.io.mesh import read_mesh
-from vmr.model.predict import display_settings
 
 NAMES = ["frame_a", "frame_b"]
 FPS = 10.0
@@ -61,14 +61,13 @@ def test_masks_are_the_json_cameras_rendering_the_obj_meshes(run):
     out = run["out"]
     pred = json.loads((out / "predictions.json").read_text())
     assert [f["name"] for f in pred["frames"]] == NAMES
-    mr = renderers.MeshRenderer(display_settings(TINY_IMAGE_SIZE), renderer=run["backend"])
     for stage, meshes in (("after", "meshes"), ("before", "meshes_before")):
         for f in pred["frames"]:
             mesh = read_mesh(out / meshes / f"{f['name']}.obj")
             verts = torch.as_tensor(mesh.verts, dtype=torch.float32)[None]
             cam = renderers.WeakPerspectiveCamera.from_vector(torch.tensor([f[stage]["camera"]["vector"]]),
                                                               z_offset=pred["z_offset"])
-            sil = mr.silhouette(verts, torch.as_tensor(mesh.faces).long(), cam)[0] > 0.5
+            sil = silhouette_masks(verts, torch.as_tensor(mesh.faces).long(), cam, TINY_IMAGE_SIZE, run["backend"])[0]
             full = CropRecord.from_dict(f["crop"]).uncrop_mask(sil.numpy())
             png = np.asarray(Image.open(out / f"masks_{stage}" / f"{f['name']}.png")) > 127
             assert np.mean(full != png) < 0.002, (stage, f["name"])  # OBJ coordinates are rounded to 1e-6

@@ -22,7 +22,8 @@ def _run_log(path):
             phase = "warmup" if step <= n // 2 else "main"
             rows += [(stage, step, "mask", 1.0 / step), (stage, step, "total", 2.0 / step),
                      (stage, step, "lr", 1e-4), (stage, step, f"phase_{phase}", 1)]  # fmt: skip
-        rows += [(stage, n, "val_iou", 0.6), (stage, n, "val_pck", 0.4), (stage, n, "val_images", 8)]
+        rows += [(stage, n, "val_iou_hard", 0.5), (stage, n, "val_iou", 0.6), (stage, n, "val_pck", 0.4),
+                 (stage, n, "val_images", 8)]
     rows += [("stage1", 20, "mask", 99.0), ("stage1", 30, "mask", 98.0)]  # a resumed run logging 20, 30 again
     return _write_log(path, rows)
 

@@ -12,6 +12,7 @@ import torch
 from tests.model.tiny import TINY_IMAGE_SIZE, run_vmr, tiny_model
 from vmr.data import CollectionConfig, write_collection
 from vmr.eval.chamfer import ChamferProtocol
+from vmr.eval.iou import silhouette_masks
 from vmr.model.evaluate import EvaluateConfig, ImageScore, add_evaluate_command, evaluate, summarize
 from vmr.model.images import load_images
 from vmr.model.io import save_model
@@ -54,7 +55,7 @@ def test_cli_table_and_json(setup, capsys):
             "--renderer", "torch", "--chamfer-every", "2", "--chamfer-points", "500", "--quiet"]  # fmt: skip
     rc, cap = _run(argv, capsys)
     assert rc == 0, cap.err
-    assert "mask IoU" in cap.out and HELD_OUT in cap.out and "held_out" in cap.out
+    assert "IoU hard" in cap.out and HELD_OUT in cap.out and "held_out" in cap.out
     res = json.loads(out.read_text())
     assert res["variant"] == "full" and res["held_out_assets"] == [HELD_OUT] and res["image_size"] == TINY_IMAGE_SIZE
     groups = res["groups"]
@@ -79,11 +80,27 @@ def test_iou_and_pck_agree_with_training_validation(setup):
     objective = Objective(ObjectiveConfig(renderer="torch"), model, images.size, "cpu")
     ref = evaluate_images(model, objective, images, "cpu")
     assert res["groups"]["all"]["iou"] == pytest.approx(ref["iou"], abs=1e-6)
+    assert res["groups"]["all"]["iou_hard"] == pytest.approx(ref["iou_hard"], abs=1e-6)
     if np.isnan(ref["pck"]):
         assert res["groups"]["all"]["pck"] is None
     else:
         assert res["groups"]["all"]["pck"] == pytest.approx(ref["pck"], abs=1e-6)
     assert res["groups"]["all"]["chamfer_images"] == 0 and res["groups"]["all"]["chamfer_symmetric"] is None
+
+
+def test_validation_iou_hard_scores_the_mesh_not_the_soft_silhouette(setup):
+    """Against masks that are the model's own hard silhouettes, iou_hard is 1; the soft silhouette at the
+    training sigma spills past the mesh's edge, so the soft iou is below 1."""
+    model = setup["model"].eval()
+    images = load_images(setup["data"], split="all", progress=False)
+    objective = Objective(ObjectiveConfig(renderer="torch"), model, images.size, "cpu")
+    with torch.no_grad():
+        rec = model(images.batch(torch.arange(len(images)), device="cpu")["image"])
+        own = silhouette_masks(rec.verts, model.faces, rec.camera, images.size, "torch")
+    assert own.any(), "the tiny model's meshes must cover some pixels"
+    got = evaluate_images(model, objective, dataclasses.replace(images, masks=own), "cpu")
+    assert got["iou_hard"] == pytest.approx(1.0)
+    assert got["iou"] < 0.99
 
 
 def test_zero_dv_is_the_model_without_deformation(setup):

@@ -245,7 +245,7 @@ def test_chain_runs_end_to_end_and_resume_is_exact(tiny_collection, tmp_path):
     cfg = tiny_config(tiny_collection, stage2_steps=4)
     full = T.train(cfg, tmp_path / "full", progress=False)
     assert set(full["stages"]) == {"stage1", "stage2"}
-    assert 0.0 <= full["stages"]["stage2"]["iou"] <= 1.0
+    assert 0.0 <= full["stages"]["stage2"]["iou"] <= 1.0 and 0.0 <= full["stages"]["stage2"]["iou_hard"] <= 1.0
     ref = load_model(tmp_path / "full" / "stage2.model.pt")
     assert ref.keypoint_source == "map" and ref.fixed_bases.shape[0] <= 2
     assert ref.meta["category"] == "bird" and len(ref.meta["keypoint_names"]) == 14  # what evaluate checks

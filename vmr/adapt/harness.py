@@ -9,8 +9,8 @@ with all of them (:func:`vmr.adapt.adapt.adapt`, the adaptation settings of the 
 
 Metrics per row (:func:`score_predictions`):
 
-- J, F (:func:`vmr.eval.video.video_report`): the rendered silhouettes (display sharpness,
-  coverage > 0.5, :func:`vmr.adapt.outputs.rendered_silhouettes`) against the masks; at the full
+- J, F (:func:`vmr.eval.video.video_report`): the meshes' hard silhouettes (pixel centres inside a
+  projected face, :func:`vmr.adapt.outputs.rendered_silhouettes`) against the masks; at the full
   frame when full-frame masks exist (real videos: the DAVIS protocol, F's tolerance
   ceil(0.008 x diagonal)), else at the S x S crop (rendered videos: their masks are crops). The
   headline is the "interpolation" group: frames whose index is 2 modulo ``withhold_masks_every``,

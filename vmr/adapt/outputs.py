@@ -7,8 +7,8 @@
   withheld, the crop record, and before / after the camera vector (scale, t_x, t_y, q_w, q_x, q_y,
   q_z: ``renderers.WeakPerspectiveCamera`` in the crop's NDC, the video's camera offset applied
   after) and the basis coefficients beta; the kept azimuth offset and the hypotheses' scores;
-- ``masks_before/{name}.png``, ``masks_after/{name}.png``: the binarised rendered silhouettes
-  (display sharpness, > 0.5 at the crop's S x S pixel centres) pasted back through each item's
+- ``masks_before/{name}.png``, ``masks_after/{name}.png``: the meshes' hard silhouettes (the crop's
+  S x S pixel centres inside a projected face) pasted back through each item's
   crop box at the full frame size ({0, 255}), so any DAVIS tool can score them;
 - ``metrics.json``: mask IoU (at the crop, against the input masks) per frame and averaged over the
   withheld frames (``interpolation``: the honest score) and over the frames trained on
@@ -33,12 +33,11 @@ import numpy as np
 import torch
 from PIL import Image
 
-import renderers
 from vmr.checkpoint import atomic_write_text
 from vmr.data.crop import CropRecord
-from vmr.eval.iou import mask_iou
+from vmr.eval.iou import mask_iou, silhouette_masks
 from vmr.model.model import CategoryModel
-from vmr.model.predict import PredictConfig, display_settings, render_shaded, side_camera, to_uint8, uv_texture
+from vmr.model.predict import PredictConfig, render_shaded, side_camera, to_uint8, uv_texture
 from vmr.model.uv import export_uvs
 
 OVERLAY_OPACITY = 0.6
@@ -55,15 +54,16 @@ def _crop_record(result, i: int) -> CropRecord:
 @torch.no_grad()
 def rendered_silhouettes(preds, faces: torch.Tensor, size: int, renderer: str, z_offset: float,
                          device="cpu") -> torch.Tensor:  # fmt: skip
-    """(N, S, S) bool on the CPU: the predictions' silhouettes at display sharpness, soft coverage > 0.5,
-    rendered on ``device`` (where ``renderer`` runs: a CUDA-only backend cannot render CPU tensors)."""
-    mr = renderers.MeshRenderer(display_settings(size), renderer=renderer)
+    """(N, S, S) bool on the CPU: the predictions' hard silhouettes (:func:`vmr.eval.iou.silhouette_masks`:
+    pixel centres inside a projected face), rendered on ``device`` (where ``renderer`` runs: a CUDA-only
+    backend cannot render CPU tensors)."""
     dev = torch.device(device)
     out = []
     for s in range(0, preds.verts.shape[0], CHUNK):
         sl = slice(s, s + CHUNK)
-        sil = mr.silhouette(preds.verts[sl].to(dev), faces.to(dev), preds.camera(z_offset, sl).to(dev))
-        out.append((sil > 0.5).cpu())
+        cam = preds.camera(z_offset, sl).to(dev)
+        sil = silhouette_masks(preds.verts[sl].to(dev), faces.to(dev), cam, size, renderer)
+        out.append(sil.cpu())
     return torch.cat(out)
 
 

@@ -1,13 +1,13 @@
 """Training curves: ``vmr train``'s ``log.csv`` drawn as one PNG (``curves.png`` in the run folder).
 
 The log has rows ``stage, step, key, value``: every 10th step the weighted loss terms, ``total``, ``lr``
-and ``phase_<name>`` (1 in the phase that step belongs to); at each validation ``val_iou``, ``val_pck``
-and ``val_images``. A run resumed from a checkpoint logs again the steps between that checkpoint and
+and ``phase_<name>`` (1 in the phase that step belongs to); at each validation ``val_iou_hard``,
+``val_iou``, ``val_pck`` and ``val_images``. A run resumed from a checkpoint logs again the steps between that checkpoint and
 the interruption: the last row of a (stage, step, key) wins, which is the run that went on.
 
 The figure has one column per stage and three rows: the weighted loss terms (a running mean over
-``window`` logged rows, log scale; the phase boundaries as dotted lines), the validation mask IoU and
-PCK, and the network's learning rate.
+``window`` logged rows, log scale; the phase boundaries as dotted lines), the validation mask IoUs (hard
+silhouette solid, soft dotted) and PCK, and the network's learning rate.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from vmr.checkpoint import atomic_write
 
 #: per-row keys that are not loss terms
-_NOT_TERMS = ("lr", "val_iou", "val_pck", "val_images", "template_update_max_move")
+_NOT_TERMS = ("lr", "val_iou", "val_iou_hard", "val_pck", "val_images", "template_update_max_move")
 
 
 def read_log(path) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
@@ -95,7 +95,7 @@ def plot_curves(log_path, png_path, window: int = 20) -> Path:
                 ax.axvline(start, color="0.5", ls=":", lw=1)
                 if ax is loss_ax:
                     ax.annotate(name, (start, 1.0), xycoords=("data", "axes fraction"), va="top", fontsize=7)
-        for k, style in (("val_iou", "o-"), ("val_pck", "s-")):
+        for k, style in (("val_iou_hard", "o-"), ("val_iou", "o:"), ("val_pck", "s-")):
             if k in keys:
                 steps, values = keys[k]
                 val_ax.plot(steps, values, style, ms=3, label=f"{k[4:]} (last {values[-1]:.3f})")

@@ -9,11 +9,12 @@ The model sees each crop as stored (the collection's crop rule), in eval mode, w
 
 Metrics (per image, then per group):
 
-- mask IoU: the model's soft silhouette (the training objective's renderer and sigma) above 0.5
-  against the mask, |P & M| / |P | M| (:func:`vmr.eval.iou.mask_iou`); a group's value is the mean
-  over its images. ``iou_hard``: the same with the mesh's hard silhouette (``dist_mode="hard"``: a pixel
-  is inside where its centre is inside a face). At 64 px the training sigma (1.6 px^2) grows the soft
-  silhouette by about a pixel all round, which on thin legs raises ``iou`` well above ``iou_hard``.
+- mask IoU, the headline ``iou_hard``: the mesh's hard silhouette (:func:`vmr.eval.iou.silhouette_masks`:
+  a pixel is inside where its centre is inside a projected face) against the mask, |P & M| / |P | M|
+  (:func:`vmr.eval.iou.mask_iou`); a group's value is the mean over its images. ``iou``: the same with
+  the training objective's soft silhouette (its renderer and sigma) above 0.5. At 64 px the training
+  sigma (1.6 px^2) grows the soft silhouette by about a pixel all round, which on thin legs raises
+  ``iou`` well above ``iou_hard``: kept for comparison with earlier results only.
 - PCK@0.1: a visible keypoint is correct when its projection (the model's keypoints on the
   predicted mesh, :meth:`Objective.projected_keypoints`) lies within 0.1 x the longer side of
   the mask's bounding box (:func:`vmr.eval.keypoints.mask_box_side`); a group's value is the
@@ -44,11 +45,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-import renderers
 from renderers.auto import resolve
 from vmr.data import RenderedCollection
 from vmr.eval.chamfer import ChamferProtocol, chamfer_distance
-from vmr.eval.iou import mask_iou
+from vmr.eval.iou import mask_iou, silhouette_masks
 from vmr.eval.keypoints import mask_box_side, mean_pck, pck_per_keypoint
 
 from .model import CategoryModel, Reconstruction
@@ -127,8 +127,9 @@ def score_batch(model: CategoryModel, objective: Objective, items: list[dict], c
                 chamfer_flags: list[bool]) -> list[ImageScore]:  # fmt: skip
     """Scores of a list of collection items (:class:`vmr.data.DatasetItem` with ``gt_`` entries).
 
-    chamfer_flags (B,): which items get a Chamfer distance. Concretely, ``iou[b]`` is
-    ``mask_iou(silhouette[b] > 0.5, mask[b])`` and keypoints are visible where the item marks them
+    chamfer_flags (B,): which items get a Chamfer distance. Concretely, ``iou_hard[b]`` is
+    ``mask_iou(silhouette_masks(...)[b], mask[b])``, ``iou[b]`` is ``mask_iou(soft_silhouette[b] > 0.5,
+    mask[b])``, and keypoints are visible where the item marks them
     visible, it has keypoints and the model defines them.
     """
     dev = objective.device
@@ -136,8 +137,8 @@ def score_batch(model: CategoryModel, objective: Objective, items: list[dict], c
     masks = torch.stack([it["mask"][0] for it in items]).to(dev)
     rec = reconstruct(model, images, config.zero_dv)
     ious = mask_iou(objective.silhouette(rec, model.faces), masks > 0.5).cpu().numpy()
-    hard = renderers.MeshRenderer(objective.renderer.settings.replace(dist_mode="hard"), renderer=objective.renderer_name)
-    ious_hard = mask_iou(hard.silhouette(rec.verts, model.faces, rec.camera), masks > 0.5).cpu().numpy()
+    hard = silhouette_masks(rec.verts, model.faces, rec.camera, masks.shape[-1], objective.renderer_name)
+    ious_hard = mask_iou(hard, masks > 0.5).cpu().numpy()
     sides = mask_box_side(masks).cpu().numpy()
     kp = torch.stack([it["keypoints"] for it in items])  # (B, K, 3)
     has = torch.tensor([bool(it["has_keypoints"]) for it in items])
@@ -251,14 +252,14 @@ def _cell(x, fmt: str = "{:.3f}") -> str:
 
 def format_table(result: dict) -> str:
     """The result of :func:`evaluate` as a text table: one row per group and per asset."""
-    head = (f"{'group / asset':<28} {'images':>6} {'mask IoU':>8} {'PCK@0.1':>8} {'CD p->gt':>8} {'CD sym':>8} "
-            f"{'CD n':>5}")
+    head = (f"{'group / asset':<28} {'images':>6} {'IoU hard':>8} {'IoU soft':>8} {'PCK@0.1':>8} {'CD p->gt':>8} "
+            f"{'CD sym':>8} {'CD n':>5}")
     lines = [f"split {result['split']}, variant {result['variant']}, renderer {result['renderer']}", head,
              "-" * len(head)]  # fmt: skip
     rows = [(g, m) for g, m in result["groups"].items() if m["images"]] + list(result["assets"].items())
     for name, m in rows:
-        lines.append(f"{name:<28} {m['images']:>6} {_cell(m['iou']):>8} {_cell(m['pck']):>8} "
-                     f"{_cell(m['chamfer_pred_to_gt'], '{:.4f}'):>8} {_cell(m['chamfer_symmetric'], '{:.4f}'):>8} "
+        lines.append(f"{name:<28} {m['images']:>6} {_cell(m.get('iou_hard')):>8} {_cell(m['iou']):>8} "
+                     f"{_cell(m['pck']):>8} {_cell(m['chamfer_pred_to_gt'], '{:.4f}'):>8} {_cell(m['chamfer_symmetric'], '{:.4f}'):>8} "
                      f"{m['chamfer_images']:>5}")  # fmt: skip
     return "\n".join(lines)
 

@@ -27,8 +27,8 @@ Per image (file stem N, made unique when two inputs share one), in ``--out``:
 - ``N.side.png``: the mesh from its left side (+x toward the viewer), orthographic, shaded;
 - ``N.json``: the crop (source, box, size, frame size), the camera (scale, translation,
   quaternion w-first, z offset: ``renderers.WeakPerspectiveCamera`` in the crop's NDC, x right,
-  y up), the basis coefficients beta, the mask IoU of the render when a mask was given, the files;
-  with ``--camera-hypotheses N`` (a mask needed) each azimuth's mask IoU and the one kept.
+  y up), the basis coefficients beta, the mask IoU of the mesh's hard silhouette when a mask was given,
+  the files; with ``--camera-hypotheses N`` (a mask needed) each azimuth's mask IoU and the one kept.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from renderers.cameras import WeakPerspectiveCamera, quaternion_to_matrix
 from vmr.data.crop import DEFAULT_PADDING, CropRecord, record_for_bbox, record_for_mask
 from vmr.data.imageio import read_alpha, read_mask, read_rgb
 from vmr.errors import one_line
-from vmr.eval.iou import mask_iou
+from vmr.eval.iou import mask_iou, silhouette_masks
 
 from .camera_offset import azimuth_quaternion, with_camera_offset
 from .model import CategoryModel, Reconstruction
@@ -420,9 +420,10 @@ class Predictor:
                                {} if hypotheses is None else {"camera_hypotheses": hypotheses})  # fmt: skip
 
     def silhouette_iou(self, rec: Reconstruction, mask: torch.Tensor) -> float:
-        """Hard IoU of the (display-sharp) silhouette at the model's input size with the (1, S, S) bool crop mask."""
-        mr = renderers.MeshRenderer(display_settings(self.image_size), renderer=self.renderer)
-        return float(mask_iou(mr.silhouette(rec.verts, self.model.faces, rec.camera), mask)[0])
+        """IoU of the mesh's hard silhouette (:func:`vmr.eval.iou.silhouette_masks`) at the model's input size
+        with the (1, S, S) bool crop mask."""
+        sil = silhouette_masks(rec.verts, self.model.faces, rec.camera, self.image_size, self.renderer)
+        return float(mask_iou(sil, mask)[0])
 
     def best_azimuth(self, rec: Reconstruction, mask: torch.Tensor) -> tuple[Reconstruction, dict, float]:
         """``rec`` turned by the azimuth (of ``config.camera_hypotheses``) whose silhouette best matches ``mask``,

@@ -1,5 +1,9 @@
 """Validation of a model on held-out images: mask IoU and PCK@0.1 (no loss ever sees these images).
 
+Two IoUs: ``iou_hard``, the mesh's own silhouette (:func:`vmr.eval.iou.silhouette_masks`: pixel centres
+inside a projected face), the headline; ``iou``, the training objective's soft silhouette above 0.5, which
+at the training sigma grows the silhouette by about a pixel all round and so rewards slivers.
+
 PCK is :mod:`vmr.eval.keypoints`' rule, the one ``vmr evaluate`` and ``vmr evaluate-video`` use.
 """
 
@@ -9,6 +13,7 @@ import math
 
 import torch
 
+from vmr.eval.iou import mask_iou, silhouette_masks
 from vmr.eval.keypoints import mask_box_side, mean_pck, pck_per_keypoint
 
 from .images import ImageSet
@@ -17,22 +22,22 @@ from .images import ImageSet
 @torch.no_grad()
 def evaluate_images(model, objective, images: ImageSet, device, limit: int | None = None,
                     batch_size: int = 32) -> dict[str, float]:  # fmt: skip
-    """Mask IoU (silhouette > 0.5 against the mask, mean over images) and PCK@0.1 of ``model``.
+    """Mask IoUs (mean over images) and PCK@0.1 of ``model``.
 
-    The model runs in eval mode; returns {"iou", "pck" (NaN without keypoints), "images"}.
+    The model runs in eval mode; returns {"iou_hard" (hard silhouette), "iou" (soft silhouette > 0.5),
+    "pck" (NaN without keypoints), "images"}.
     """
     was = model.training
     model.eval()
     n = len(images) if limit is None else min(len(images), int(limit))
-    ious, preds, targets, vis, sides = [], [], [], [], []
+    ious, hard, preds, targets, vis, sides = [], [], [], [], [], []
     for s in range(0, n, batch_size):
         batch = images.batch(torch.arange(s, min(s + batch_size, n)), device=device)
         rec = model(batch["image"])
-        sil = objective.silhouette(rec, model.faces) > 0.5
         m = batch["mask"] > 0.5
-        inter = (sil & m).flatten(1).sum(1).float()
-        union = (sil | m).flatten(1).sum(1).float()
-        ious.append(torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union)).cpu())
+        ious.append(mask_iou(objective.silhouette(rec, model.faces) > 0.5, m).cpu())
+        sil = silhouette_masks(rec.verts, model.faces, rec.camera, m.shape[-1], objective.renderer_name)
+        hard.append(mask_iou(sil, m).cpu())
         if model.keypoint_source != "none" and batch["keypoints"].shape[1]:
             proj, defined = objective.projected_keypoints(model, rec)
             kp = batch["keypoints"]
@@ -41,7 +46,7 @@ def evaluate_images(model, objective, images: ImageSet, device, limit: int | Non
             vis.append(((kp[..., 2] > 0.5) & batch["has_keypoints"][:, None] & defined[None]).cpu())
             sides.append(mask_box_side(batch["mask"]).cpu())
     model.train(was)
-    out = {"iou": float(torch.cat(ious).mean()), "images": float(n)}
+    out = {"iou_hard": float(torch.cat(hard).mean()), "iou": float(torch.cat(ious).mean()), "images": float(n)}
     score = None  # no keypoints scored: PCK is undefined (NaN)
     if preds:
         score = mean_pck(*pck_per_keypoint(torch.cat(preds), torch.cat(targets), torch.cat(vis), torch.cat(sides)))
