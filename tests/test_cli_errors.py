@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from vmr.cli import main
+from vmr.cli import _resume_hint, main
 
 
 def run(capsys, *argv):
@@ -303,3 +303,11 @@ def test_train_restart_mistakes(capsys, tmp_path):
                      str(tmp_path / "w.pt"))  # fmt: skip
     assert_one_line_error(rc, err, "--restart-from", "w.pt", "no such model file")
     assert not (tmp_path / "o").exists()
+
+
+def test_resume_hint_drops_the_restart_options():
+    """A run started with --restart-from resumes from its own checkpoint: the printed command must not
+    repeat --restart-from (which --resume refuses) or --restart-ramp (recorded in the checkpoint)."""
+    argv = ["train", "--data", "D", "--restart-from", "w.pt", "--restart-ramp=50", "--out", "O"]
+    assert _resume_hint(argv) == "vmr train --data D --out O --resume"
+    assert _resume_hint(["train", "--out", "O", "--resume"]) == "vmr train --out O --resume"

@@ -325,8 +325,20 @@ def _plain_user_warnings(prog: str, previous) -> None:
     warnings.formatwarning = fmt
 
 
+#: Options of a run's first start that --resume refuses (the checkpoint records the restart): dropped from the hint.
+_START_ONLY = ("--restart-from", "--restart-ramp")
+
+
 def _resume_hint(argv: list[str]) -> str:
-    return "vmr " + shlex.join(argv if "--resume" in argv else [*argv, "--resume"])
+    kept, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in _START_ONLY:
+            skip = True  # its value follows
+        elif not a.startswith(tuple(f"{o}=" for o in _START_ONLY)):
+            kept.append(a)
+    return "vmr " + shlex.join(kept if "--resume" in kept else [*kept, "--resume"])
 
 
 def main(argv: list[str] | None = None) -> int:
