@@ -192,6 +192,30 @@ def test_lr_steps_scale_the_network_rate_from_a_fraction_of_the_stage():
             T.TrainConfig(data="x", lr_steps=bad)
 
 
+def test_sigma_steps_sharpen_stage1_and_stage2_keeps_the_last_factor():
+    cfg = T.TrainConfig(data="x", sigma_steps=((0.5, 0.5), (0.75, 0.25)))
+    assert [T.scheduled_sigma(cfg, "stage1", k, 8) for k in range(8)] == [1.0] * 4 + [0.5] * 2 + [0.25] * 2
+    assert T.scheduled_sigma(cfg, "stage2", 0, 8) == 0.25
+    assert T.scheduled_sigma(T.TrainConfig(data="x"), "stage2", 0, 8) == 1.0
+    again = T.TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg
+    with pytest.raises(ValueError, match="sigma_steps: factor"):
+        T.TrainConfig(data="x", sigma_steps=((0.5, -1.0),))
+
+
+def test_objective_sharpened_scales_sigma_only():
+    from tests.model.tiny import tiny_model
+    from vmr.model.objective import Objective, ObjectiveConfig
+
+    model = tiny_model()
+    base = Objective(ObjectiveConfig(renderer="torch"), model, 32, "cpu")
+    sharp = base.sharpened(0.25)
+    assert sharp.sigma == pytest.approx(base.sigma * 0.25) and base.renderer.settings.sigma == base.sigma
+    assert sharp.renderer.settings == base.renderer.settings.replace(sigma=sharp.sigma)
+    with pytest.raises(ValueError, match="factor"):
+        base.sharpened(0.0)
+
+
 def test_lr_steps_flag_parses_pairs():
     import argparse
 
@@ -206,19 +230,24 @@ def test_lr_steps_flag_parses_pairs():
 
 
 def test_lr_steps_apply_in_training_and_resume_exactly(tiny_collection, tmp_path):
-    """The rate drops at the scheduled step (log.csv's lr), changes the result, and a run stopped
+    """The rate drops (and sigma sharpens) at the scheduled step (log.csv's lr, sigma), changes the result,
+    and a run stopped
     exactly at the drop and resumed ends bit for bit where the uninterrupted run ends."""
     import csv
 
     from vmr.model.io import load_model
 
-    cfg = tiny_config(tiny_collection, stage1_steps=4, stage2_steps=0, lr=1e-3, lr_steps=((0.5, 0.1),))
+    cfg = tiny_config(tiny_collection, stage1_steps=4, stage2_steps=0, lr=1e-3, lr_steps=((0.5, 0.1),),
+                      sigma_steps=((0.5, 0.25),))  # fmt: skip
     T.train(cfg, tmp_path / "full", stages=("stage1",), progress=False)
     with open(tmp_path / "full" / "log.csv") as f:
-        logged = {int(r["step"]): float(r["value"]) for r in csv.DictReader(f) if r["key"] == "lr"}
+        rows = list(csv.DictReader(f))
+    logged = {int(r["step"]): float(r["value"]) for r in rows if r["key"] == "lr"}
     assert logged[1] == pytest.approx(1e-3) and logged[4] == pytest.approx(1e-4)
+    sigma = {int(r["step"]): float(r["value"]) for r in rows if r["key"] == "sigma"}
+    assert sigma[4] == pytest.approx(0.25 * sigma[1])
     assert (tmp_path / "full" / "curves.png").stat().st_size > 0  # drawn at the validation of the last step
-    T.train(dataclasses.replace(cfg, lr_steps=()), tmp_path / "flat", stages=("stage1",), progress=False)
+    T.train(dataclasses.replace(cfg, lr_steps=(), sigma_steps=()), tmp_path / "flat", stages=("stage1",), progress=False)
 
     def stop_at_drop(stage, step, logged):
         if step == 2 and not (tmp_path / "stopped").exists():

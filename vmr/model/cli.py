@@ -22,7 +22,7 @@ def _uv_size(text: str) -> tuple[int, int]:
 _uv_size.__name__ = "uv size"
 
 
-def _lr_steps(text: str) -> tuple[tuple[float, float], ...]:
+def _step_schedule(text: str) -> tuple[tuple[float, float], ...]:
     """"0.8:0.333,0.95:0.1" -> ((0.8, 0.333), (0.95, 0.1)); "" or "none" -> () (a constant rate)."""
     if text.strip().lower() in ("", "none"):
         return ()
@@ -32,7 +32,7 @@ def _lr_steps(text: str) -> tuple[tuple[float, float], ...]:
         raise argparse.ArgumentTypeError(f"expected FRACTION:FACTOR[,FRACTION:FACTOR...], got {text!r}") from None
 
 
-_lr_steps.__name__ = "lr steps"
+_step_schedule.__name__ = "step schedule"
 
 # TrainConfig fields settable from the command line (flag name = field name with dashes)
 _TRAIN_FLAGS = {
@@ -42,8 +42,11 @@ _TRAIN_FLAGS = {
     "batch_size": (int, "global batch size"),
     "lr": (float, "Adam learning rate"),
     "template_lr": (float, "Adam learning rate of the stage-1 template's vertices"),
-    "lr_steps": (_lr_steps, "step schedule of the network's rate in each stage, FRACTION:FACTOR,...: from that "
-                            "fraction of the stage's steps on, the rate times FACTOR (e.g. 0.8:0.333)"),
+    "lr_steps": (_step_schedule, "step schedule of the network's rate in each stage, FRACTION:FACTOR,...: from that "
+                                 "fraction of the stage's steps on, the rate times FACTOR (e.g. 0.8:0.333)"),
+    "sigma_steps": (_step_schedule, "step schedule of the silhouette sharpness sigma in stage 1, FRACTION:FACTOR,...:"
+                                    " from that fraction on, sigma times FACTOR (e.g. 0.7:0.25); later stages keep "
+                                    "the last factor"),
     "encoder": (str, "resnet18 | resnet50"),
     "norm": (str, "group (ACMR-vid) | batch (ACMR)"),
     "uv_size": (_uv_size, "texture-flow size H,W (multiples of 32)"),

@@ -20,7 +20,7 @@ import numpy as np
 from vmr.checkpoint import atomic_write
 
 #: per-row keys that are not loss terms
-_NOT_TERMS = ("lr", "val_iou", "val_iou_hard", "val_pck", "val_images", "template_update_max_move")
+_NOT_TERMS = ("lr", "sigma", "val_iou", "val_iou_hard", "val_pck", "val_images", "template_update_max_move")
 
 
 def read_log(path) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:

@@ -15,6 +15,7 @@ The texture term renders the predicted texture on the detached shape with the de
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -84,13 +85,25 @@ class Objective:
         self.config = config
         self.device = torch.device(device)
         self.renderer_name = renderers.auto.resolve(config.renderer, self.device)
-        sigma = default_sigma(image_size) if config.sigma is None else config.sigma
+        self.sigma = default_sigma(image_size) if config.sigma is None else config.sigma
+        sigma = self.sigma
         settings = renderers.RasterSettings(image_size=int(image_size), sigma=sigma, gamma=config.gamma,
                                             texture_type="surface", background=(0.0, 0.0, 0.0))  # fmt: skip
         self.renderer = renderers.MeshRenderer(settings, renderer=self.renderer_name)
         self.topology = MeshTopology.from_faces(model.faces.cpu(), model.config.num_vertices).to(self.device)
         self.perceptual = make_perceptual(config.perceptual)
         self.image_size = int(image_size)
+
+    def sharpened(self, factor: float) -> Objective:
+        """This objective with sigma times ``factor`` (a schedule's step, ``TrainConfig.sigma_steps``); the
+        topology and perceptual distance are shared, so the copy costs one settings object."""
+        if not factor > 0:
+            raise ValueError(f"Objective.sharpened: factor {factor!r} must be > 0")
+        out = copy.copy(self)
+        out.sigma = self.sigma * float(factor)
+        settings = self.renderer.settings.replace(sigma=out.sigma)
+        out.renderer = renderers.MeshRenderer(settings, renderer=self.renderer_name)
+        return out
 
     def silhouette(self, rec: Reconstruction, faces: torch.Tensor) -> torch.Tensor:
         """(B, S, S) soft silhouettes of the reconstructions."""

@@ -83,22 +83,23 @@ STAGE2_KEYPOINTS = ("map", "vertices")
 BASES_FROM = ("images", "identities")
 
 
-def check_lr_steps(steps) -> None:
-    """Refuse a malformed ``TrainConfig.lr_steps`` with a message that names the problem."""
+def check_step_schedule(name: str, steps) -> None:
+    """Refuse a malformed step schedule (``TrainConfig.lr_steps``, ``sigma_steps``) with a message that
+    names the field and the problem."""
     if not isinstance(steps, tuple):
-        raise ValueError(f"TrainConfig.lr_steps={steps!r}: expected a tuple of (fraction, factor) pairs")
+        raise ValueError(f"TrainConfig.{name}={steps!r}: expected a tuple of (fraction, factor) pairs")
     last = 0.0
     for pair in steps:
         ok = isinstance(pair, tuple) and len(pair) == 2 and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in pair)
         if not ok:
-            raise ValueError(f"TrainConfig.lr_steps: {pair!r} is not a (fraction, factor) pair of numbers")
+            raise ValueError(f"TrainConfig.{name}: {pair!r} is not a (fraction, factor) pair of numbers")
         fraction, factor = pair
         if not last < fraction < 1.0:
-            raise ValueError(f"TrainConfig.lr_steps: fraction {fraction!r} must lie in (0, 1) and above the one "
+            raise ValueError(f"TrainConfig.{name}: fraction {fraction!r} must lie in (0, 1) and above the one "
                              f"before it ({last!r})")  # fmt: skip
         if not factor > 0:
-            raise ValueError(f"TrainConfig.lr_steps: factor {factor!r} must be > 0")
+            raise ValueError(f"TrainConfig.{name}: factor {factor!r} must be > 0")
         last = fraction
 
 
@@ -127,6 +128,11 @@ class TrainConfig:
     is :func:`stage_lr` times ``factor`` (:func:`scheduled_lr`); the template keeps ``template_lr``.
     () is a constant rate. ``((0.8, 1 / 3),)`` is the CPU quadruped's 3e-4 -> 1e-4 for the last 20 %
     (``docs/model_results.md``, eighteenth session: +0.03 held-out mask IoU).
+    ``sigma_steps``: the same form of schedule for the silhouette's and texture's sharpness sigma in stage 1
+    (the factor multiplies ``objective.sigma``, :func:`scheduled_sigma`); stage 2 and everything after run
+    at the factor stage 1 ended with, since the shapes were fitted at that sharpness. The soft silhouette at
+    the default sigma grows a 64 px mesh's outline by about a pixel, so a long stage 1 learns slivers that
+    it fills in; ``((0.7, 0.25),)`` sharpens for the last 30 % (``docs/model_results.md``, 22nd session).
     """
 
     data: str = ""
@@ -166,6 +172,7 @@ class TrainConfig:
     stage2_keypoints: str = "map"
     stage2_lr: float | None = None
     lr_steps: tuple[tuple[float, float], ...] = ()
+    sigma_steps: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self):
         for name in ("batch_size", "save_every", "val_every", "val_images", "texels_per_side", "num_bases",
@@ -200,7 +207,8 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or not math.isfinite(v):
                 raise ValueError(f"TrainConfig.{name}={v!r}: expected a number > 0")
-        check_lr_steps(self.lr_steps)
+        check_step_schedule("lr_steps", self.lr_steps)
+        check_step_schedule("sigma_steps", self.sigma_steps)
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -209,8 +217,9 @@ class TrainConfig:
     def from_dict(d: dict) -> TrainConfig:
         d = dict(d)
         d["uv_size"] = tuple(d.get("uv_size", (64, 128)))
-        if isinstance(d.get("lr_steps"), (list, tuple)):
-            d["lr_steps"] = tuple(tuple(p) if isinstance(p, (list, tuple)) else p for p in d["lr_steps"])
+        for key in ("lr_steps", "sigma_steps"):
+            if isinstance(d.get(key), (list, tuple)):
+                d[key] = tuple(tuple(p) if isinstance(p, (list, tuple)) else p for p in d[key])
         for key in ("stage1_weights", "stage2_weights", "self_weights"):
             if key in d and isinstance(d[key], dict):
                 d[key] = LossWeights(**d[key])
@@ -588,11 +597,25 @@ def scheduled_lr(cfg: TrainConfig, stage: str, step: int, total: int) -> float:
     """The network's rate for the update that takes ``stage`` from ``step`` to ``step + 1`` of ``total``:
     :func:`stage_lr` times the factor of the last ``cfg.lr_steps`` entry with ``round(fraction * total)
     <= step`` (1 before the first). A function of the step alone, so a resumed run gets the same rates."""
+    return stage_lr(cfg, stage) * _schedule_factor(cfg.lr_steps, step, total)
+
+
+def _schedule_factor(steps: tuple[tuple[float, float], ...], step: int, total: int) -> float:
+    """The factor of the last (fraction, factor) entry with ``round(fraction * total) <= step``; 1 before the first."""
     factor = 1.0
-    for fraction, f in cfg.lr_steps:
+    for fraction, f in steps:
         if step >= int(round(fraction * total)):
             factor = f
-    return stage_lr(cfg, stage) * factor
+    return factor
+
+
+def scheduled_sigma(cfg: TrainConfig, stage: str, step: int, total: int) -> float:
+    """The factor on ``cfg.objective``'s sigma for the update from ``step`` of ``total`` in ``stage``: stage 1
+    follows ``cfg.sigma_steps`` as :func:`scheduled_lr` follows ``lr_steps``; later stages keep the factor stage
+    1 ended with (the schedule's last, 1 without one). A function of the step alone, so resuming is exact."""
+    if stage != "stage1":
+        return cfg.sigma_steps[-1][1] if cfg.sigma_steps else 1.0
+    return _schedule_factor(cfg.sigma_steps, step, total)
 
 
 def restart_factor(restart: dict | None, step: int) -> float:
@@ -622,7 +645,8 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
 
     cfg, device = ctx.cfg, ctx.device
     model.to(device)
-    objective = Objective(cfg.objective, model, ctx.train.size, device)
+    base_objective = Objective(cfg.objective, model, ctx.train.size, device)
+    objective = base_objective
     optimizer = make_optimizer(model, cfg, stage)
     step = 0
     restart = None
@@ -660,6 +684,9 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                 model.train()
                 while step < phase.end:
                     guard.check()  # a Ctrl-C is honoured here, between whole steps
+                    sharpness = scheduled_sigma(cfg, stage, step, total)
+                    if objective.sigma != base_objective.sigma * sharpness:
+                        objective = base_objective.sharpened(sharpness)
                     epoch = plan.epoch_of(step)
                     if phase.keypoints == "map" and last_map_epoch != epoch:
                         update_keypoint_map(model, objective, ctx.train, device, cfg.keypoint_map_images,
@@ -699,7 +726,8 @@ def run_stage(ctx: Context, stage: str, model: CategoryModel, resume: dict | Non
                     if ctx.callback is not None:
                         ctx.callback(stage, step, logged)
                     if ctx.logger is not None and (step % 10 == 0 or step == phase.end):
-                        ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0, "lr": rate})
+                        ctx.logger.log(stage, step, {**logged, "phase_" + phase.name: 1.0, "lr": rate,
+                                                     "sigma": objective.sigma})  # fmt: skip
                     if step % cfg.val_every == 0 or step == total:
                         metrics = evaluate_images(model, objective, ctx.val, device, limit=cfg.val_images)
                         if ctx.logger is not None:
@@ -820,7 +848,9 @@ def _run_and_record(ctx: Context, stage: str, model: CategoryModel, state: dict 
         save_model(ctx.out / f"{stage}.model.pt", model,
                    {"stage": stage, "steps": steps, "image_size": ctx.train.size, "data": ctx.cfg.data,
                     "category": ctx.train.category, "keypoint_names": list(ctx.train.keypoint_names)})  # fmt: skip
+    steps = getattr(ctx.cfg, f"{stage}_steps")
     objective = Objective(ctx.cfg.objective, model, ctx.train.size, ctx.device)
+    objective = objective.sharpened(scheduled_sigma(ctx.cfg, stage, steps, steps))  # the sigma the stage ended at
     summary["stages"][stage] = {**evaluate_images(model, objective, ctx.val, ctx.device), "seconds": seconds}
     return model
 
