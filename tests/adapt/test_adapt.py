@@ -323,3 +323,24 @@ def test_blended_windows_weight_every_containing_window_and_resume_exactly(video
     resumed = adapt(tiny_model(), video, cfg, tmp_path / "c", progress=False, write=False, resume=True)
     for name in FramePredictions.FIELDS:
         assert torch.equal(getattr(resumed.after, name), getattr(result.after, name)), name
+
+
+def test_tuning_uses_the_sharpness_the_model_was_trained_at(video):
+    """A model whose training ended at sigma x 0.25 (meta sigma_factor) is tuned at that sigma; an explicit
+    AdaptConfig.objective.sigma wins; a model file without the field is tuned at the default sigma."""
+    from vmr.model.objective import default_sigma, trained_sigma_factor
+
+    items = [dict(video[i % len(video)], frame_index=i, id=f"{i:05d}") for i in range(4)]
+    frames = VideoFrames.from_items(items)
+    cfg = dataclasses.replace(SMALL, window_size=2, stride=1).resolved()
+    plain, sharp = tiny_model(), tiny_model()
+    sharp.meta = {"sigma_factor": 0.25}
+    assert trained_sigma_factor(plain) == 1.0 and trained_sigma_factor(sharp) == 0.25
+    size = frames.size
+    assert _Run(plain, frames, cfg, None).objective.sigma == pytest.approx(default_sigma(size))
+    assert _Run(sharp, frames, cfg, None).objective.sigma == pytest.approx(0.25 * default_sigma(size))
+    fixed = dataclasses.replace(cfg, objective=ObjectiveConfig(sigma=1e-3))
+    assert _Run(sharp, frames, fixed, None).objective.sigma == pytest.approx(1e-3)
+    sharp.meta = {"sigma_factor": -1}
+    with pytest.raises(ValueError, match="sigma_factor"):
+        trained_sigma_factor(sharp)

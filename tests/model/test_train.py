@@ -257,6 +257,8 @@ def test_lr_steps_apply_in_training_and_resume_exactly(tiny_collection, tmp_path
     with pytest.raises(T.TrainingInterrupted):
         T.train(cfg, tmp_path / "resumed", stages=("stage1",), progress=False, callback=stop_at_drop)
     T.train(cfg, tmp_path / "resumed", stages=("stage1",), progress=False, resume=True)
+    assert load_model(tmp_path / "full" / "stage1.model.pt").meta["sigma_factor"] == pytest.approx(0.25)
+    assert load_model(tmp_path / "flat" / "stage1.model.pt").meta["sigma_factor"] == pytest.approx(1.0)
     ref, got, flat = (_params(load_model(tmp_path / d / "stage1.model.pt")) for d in ("full", "resumed", "flat"))
     assert all(torch.equal(ref[k], got[k]) for k in ref)
     assert any(not torch.equal(ref[k], flat[k]) for k in ref if ref[k].is_floating_point())

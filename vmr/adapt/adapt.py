@@ -66,7 +66,7 @@ from vmr.model.camera_offset import azimuth_quaternion, with_camera_offset
 from vmr.model.losses import LossWeights
 from vmr.model.model import CategoryModel, Reconstruction
 from vmr.model.network import StageFlags
-from vmr.model.objective import Objective
+from vmr.model.objective import Objective, trained_sigma_factor
 
 from .anchor import coefficient_anchor_loss, temporal_mean
 from .config import AdaptConfig
@@ -392,6 +392,8 @@ class _Run:
         self.frames = frames
         self.objective = Objective(dataclasses.replace(config.objective, renderer=config.renderer), model,
                                    frames.size, self.device)  # fmt: skip
+        if config.objective.sigma is None:  # the default sigma at the sharpness the model was trained at
+            self.objective = self.objective.sharpened(trained_sigma_factor(model))
         self.lw = objective_weights(config)
         self.part_loss = part_loss if config.weights.part > 0 else None
         self.offset: torch.Tensor | None = None

@@ -128,6 +128,8 @@ class AdaptConfig:
     prediction to its own (:func:`vmr.adapt.windows.fade_weights`; an addition, the default) instead
     of reporting the last window's alone (False), so that the reported meshes do not jump where the
     reporting window changes (docs/demo_ablation.md, tenth session).
+    objective: the rendering and loss settings; with ``sigma`` None, the default sigma times the sharpness
+    the model's training ended at (:func:`vmr.model.objective.trained_sigma_factor`).
     """
 
     window_size: int = 50

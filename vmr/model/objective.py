@@ -45,6 +45,17 @@ def default_sigma(image_size: int) -> float:
     return 1e-4 * (256.0 / float(image_size)) ** 2
 
 
+def trained_sigma_factor(model) -> float:
+    """The sharpness a model's training ended at, as a factor on :func:`default_sigma` (``meta["sigma_factor"]``
+    of a model file ``vmr train`` wrote; 1 for files without it). Test-time tuning uses it so that the mask
+    loss does not reward outlines thinner than the ones the model was fitted to."""
+    factor = (getattr(model, "meta", None) or {}).get("sigma_factor", 1.0)
+    factor = 1.0 if factor is None else float(factor)
+    if not factor > 0:
+        raise ValueError(f"model meta sigma_factor={factor!r}: expected a number > 0")
+    return factor
+
+
 @dataclass(frozen=True)
 class ObjectiveConfig:
     """Rendering and loss settings (weights live in :class:`LossWeights`).

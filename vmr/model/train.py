@@ -59,7 +59,7 @@ from .images import ImageSet, load_images
 from .losses import LossWeights, combine_losses
 from .model import CategoryModel, build_model
 from .network import ModelConfig, StageFlags
-from .objective import Objective, ObjectiveConfig
+from .objective import Objective, ObjectiveConfig, default_sigma
 from .template import icosphere_template
 from .validation import evaluate_images
 
@@ -843,14 +843,14 @@ def _run_and_record(ctx: Context, stage: str, model: CategoryModel, state: dict 
     t0 = time.time()
     model = run_stage(ctx, stage, model, state)
     seconds = time.time() - t0
-    if ctx.rank == 0:
-        steps = getattr(ctx.cfg, f"{stage}_steps")
-        save_model(ctx.out / f"{stage}.model.pt", model,
-                   {"stage": stage, "steps": steps, "image_size": ctx.train.size, "data": ctx.cfg.data,
-                    "category": ctx.train.category, "keypoint_names": list(ctx.train.keypoint_names)})  # fmt: skip
     steps = getattr(ctx.cfg, f"{stage}_steps")
     objective = Objective(ctx.cfg.objective, model, ctx.train.size, ctx.device)
     objective = objective.sharpened(scheduled_sigma(ctx.cfg, stage, steps, steps))  # the sigma the stage ended at
+    if ctx.rank == 0:
+        save_model(ctx.out / f"{stage}.model.pt", model,
+                   {"stage": stage, "steps": steps, "image_size": ctx.train.size, "data": ctx.cfg.data,
+                    "category": ctx.train.category, "keypoint_names": list(ctx.train.keypoint_names),
+                    "sigma_factor": objective.sigma / default_sigma(ctx.train.size)})  # fmt: skip
     summary["stages"][stage] = {**evaluate_images(model, objective, ctx.val, ctx.device), "seconds": seconds}
     return model
 
