@@ -132,7 +132,7 @@ class TrainConfig:
     (the factor multiplies ``objective.sigma``, :func:`scheduled_sigma`); stage 2 and everything after run
     at the factor stage 1 ended with, since the shapes were fitted at that sharpness. The soft silhouette at
     the default sigma grows a 64 px mesh's outline by about a pixel, so a long stage 1 learns slivers that
-    it fills in; ``((0.7, 0.25),)`` sharpens for the last 30 % (``docs/model_results.md``, 22nd session).
+    it fills in; ``((0.72, 0.25),)`` is sigma / 4 for the last 28 % (``docs/model_results.md``, 22nd session).
     """
 
     data: str = ""
