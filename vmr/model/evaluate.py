@@ -48,11 +48,11 @@ from tqdm import tqdm
 from renderers.auto import resolve
 from vmr.data import RenderedCollection
 from vmr.eval.chamfer import ChamferProtocol, chamfer_distance
-from vmr.eval.iou import mask_iou, silhouette_masks
 from vmr.eval.keypoints import mask_box_side, mean_pck, pck_per_keypoint
 
 from .model import CategoryModel, Reconstruction
 from .objective import Objective, ObjectiveConfig
+from .validation import mask_ious
 
 
 @dataclass(frozen=True)
@@ -127,18 +127,15 @@ def score_batch(model: CategoryModel, objective: Objective, items: list[dict], c
                 chamfer_flags: list[bool]) -> list[ImageScore]:  # fmt: skip
     """Scores of a list of collection items (:class:`vmr.data.DatasetItem` with ``gt_`` entries).
 
-    chamfer_flags (B,): which items get a Chamfer distance. Concretely, ``iou_hard[b]`` is
-    ``mask_iou(silhouette_masks(...)[b], mask[b])``, ``iou[b]`` is ``mask_iou(soft_silhouette[b] > 0.5,
-    mask[b])``, and keypoints are visible where the item marks them
-    visible, it has keypoints and the model defines them.
+    chamfer_flags (B,): which items get a Chamfer distance. Concretely, ``iou[b]`` and ``iou_hard[b]`` are
+    :func:`vmr.model.validation.mask_ious` of item b (soft and hard silhouette), and keypoints are visible
+    where the item marks them visible, it has keypoints and the model defines them.
     """
     dev = objective.device
     images = torch.stack([it["image"] for it in items]).to(dev)
     masks = torch.stack([it["mask"][0] for it in items]).to(dev)
     rec = reconstruct(model, images, config.zero_dv)
-    ious = mask_iou(objective.silhouette(rec, model.faces), masks > 0.5).cpu().numpy()
-    hard = silhouette_masks(rec.verts, model.faces, rec.camera, masks.shape[-1], objective.renderer_name)
-    ious_hard = mask_iou(hard, masks > 0.5).cpu().numpy()
+    ious, ious_hard = (x.cpu().numpy() for x in mask_ious(objective, rec, model.faces, masks > 0.5))
     sides = mask_box_side(masks).cpu().numpy()
     kp = torch.stack([it["keypoints"] for it in items])  # (B, K, 3)
     has = torch.tensor([bool(it["has_keypoints"]) for it in items])
@@ -259,8 +256,8 @@ def format_table(result: dict) -> str:
     rows = [(g, m) for g, m in result["groups"].items() if m["images"]] + list(result["assets"].items())
     for name, m in rows:
         lines.append(f"{name:<28} {m['images']:>6} {_cell(m.get('iou_hard')):>8} {_cell(m['iou']):>8} "
-                     f"{_cell(m['pck']):>8} {_cell(m['chamfer_pred_to_gt'], '{:.4f}'):>8} {_cell(m['chamfer_symmetric'], '{:.4f}'):>8} "
-                     f"{m['chamfer_images']:>5}")  # fmt: skip
+                     f"{_cell(m['pck']):>8} {_cell(m['chamfer_pred_to_gt'], '{:.4f}'):>8} "
+                     f"{_cell(m['chamfer_symmetric'], '{:.4f}'):>8} {m['chamfer_images']:>5}")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -97,8 +97,7 @@ class Objective:
         self.device = torch.device(device)
         self.renderer_name = renderers.auto.resolve(config.renderer, self.device)
         self.sigma = default_sigma(image_size) if config.sigma is None else config.sigma
-        sigma = self.sigma
-        settings = renderers.RasterSettings(image_size=int(image_size), sigma=sigma, gamma=config.gamma,
+        settings = renderers.RasterSettings(image_size=int(image_size), sigma=self.sigma, gamma=config.gamma,
                                             texture_type="surface", background=(0.0, 0.0, 0.0))  # fmt: skip
         self.renderer = renderers.MeshRenderer(settings, renderer=self.renderer_name)
         self.topology = MeshTopology.from_faces(model.faces.cpu(), model.config.num_vertices).to(self.device)

@@ -20,6 +20,18 @@ from .images import ImageSet
 
 
 @torch.no_grad()
+def mask_ious(objective, rec, faces: torch.Tensor, masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(soft, hard) mask IoUs, each (B,) float64, of reconstructions against (B, S, S) bool masks.
+
+    Concretely, ``soft[b] = mask_iou(objective.silhouette(rec)[b] > 0.5, masks[b])`` and ``hard[b] =
+    mask_iou(silhouette_masks(rec)[b], masks[b])``, the mesh's own silhouette, rendered by the objective's backend.
+    """
+    soft = mask_iou(objective.silhouette(rec, faces) > 0.5, masks)
+    hard = mask_iou(silhouette_masks(rec.verts, faces, rec.camera, masks.shape[-1], objective.renderer_name), masks)
+    return soft, hard
+
+
+@torch.no_grad()
 def evaluate_images(model, objective, images: ImageSet, device, limit: int | None = None,
                     batch_size: int = 32) -> dict[str, float]:  # fmt: skip
     """Mask IoUs (mean over images) and PCK@0.1 of ``model``.
@@ -34,10 +46,9 @@ def evaluate_images(model, objective, images: ImageSet, device, limit: int | Non
     for s in range(0, n, batch_size):
         batch = images.batch(torch.arange(s, min(s + batch_size, n)), device=device)
         rec = model(batch["image"])
-        m = batch["mask"] > 0.5
-        ious.append(mask_iou(objective.silhouette(rec, model.faces) > 0.5, m).cpu())
-        sil = silhouette_masks(rec.verts, model.faces, rec.camera, m.shape[-1], objective.renderer_name)
-        hard.append(mask_iou(sil, m).cpu())
+        soft_iou, hard_iou = mask_ious(objective, rec, model.faces, batch["mask"] > 0.5)
+        ious.append(soft_iou.cpu())
+        hard.append(hard_iou.cpu())
         if model.keypoint_source != "none" and batch["keypoints"].shape[1]:
             proj, defined = objective.projected_keypoints(model, rec)
             kp = batch["keypoints"]
